@@ -1,0 +1,3 @@
+"""rebartie shared core: what every service uses."""
+
+SCHEMA_VERSION = 1
