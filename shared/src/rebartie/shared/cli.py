@@ -2,7 +2,9 @@
 
 A package registers `name = "module:register"` in the entry-point group
 `rebartie.commands`; `register(subparsers)` adds its subparser and sets
-`func` (called with the parsed arguments, returns an exit code).
+`func` (called with the parsed arguments, returns an exit code). Evaluations
+register the same way in the group `rebartie.evaluations` and appear as
+`rebartie eval NAME`.
 """
 
 from __future__ import annotations
@@ -20,9 +22,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rebartie", description="Plan robotic rebar tying from a 3D scan."
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for entry in sorted(entry_points(group="rebartie.commands"), key=lambda e: e.name):
-        entry.load()(subparsers)
+    _register_group(subparsers, "rebartie.commands")
+    evaluate = subparsers.add_parser("eval", help="evaluate a part against the paper")
+    _register_group(
+        evaluate.add_subparsers(dest="evaluation", metavar="PART"), "rebartie.evaluations"
+    )
     return parser
+
+
+def _register_group(subparsers: argparse._SubParsersAction, group: str) -> None:
+    """Let every installed entry point of `group` add its subparser."""
+    for entry in sorted(entry_points(group=group), key=lambda e: e.name):
+        entry.load()(subparsers)
 
 
 def main(argv: list[str] | None = None) -> int:
