@@ -1,0 +1,40 @@
+# rebartie: plan robotic rebar tying from a 3D scan.  `make help` lists the targets.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PACKAGES := shared services/perception services/pose_sampler services/sequencer
+STAMP := $(VENV)/.installed
+DEMO_DIR ?= out/demo
+
+.PHONY: help setup demo test lint format bench clean
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+setup: $(STAMP) ## create .venv and install every package (also the system library open3d needs)
+
+$(STAMP): constraints.txt requirements-dev.txt $(addsuffix /pyproject.toml,$(PACKAGES))
+	@bash scripts/system-deps.sh
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q -c constraints.txt -r requirements-dev.txt $(addprefix -e ,$(PACKAGES))
+	@touch $@
+
+demo: setup ## run the main job on a generated 16-node scan with obstacles
+	@bash scripts/demo.sh $(DEMO_DIR)
+
+test: setup ## run the test suite
+	$(PY) -m pytest -q
+
+lint: setup ## ruff lint and format check
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup ## apply ruff's formatting and fixes
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+bench: setup ## print speed and memory figures of each part
+	@bash scripts/bench.sh
+
+clean: ## remove the venv and generated outputs
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

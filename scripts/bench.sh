@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Prints the benchmark figures of every part that has a benchmark script.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+for script in services/*/bench/bench_*.py; do
+  [ -e "$script" ] || continue
+  echo "== $script"
+  .venv/bin/python "$script" "$@"
+done
