@@ -38,7 +38,7 @@ def _exp_coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     t = np.where(small, 1.0, theta)
     t2 = theta * theta
     a = np.where(small, 1 - t2 / 6, np.sin(t) / t)
-    b = np.where(small, 0.5 - t2 / 24, (1 - np.cos(t)) / (t * t))
+    b = np.where(small, 0.5 - t2 / 24, 2 * np.sin(t / 2) ** 2 / (t * t))  # no cancellation
     c = np.where(small, 1 / 6 - t2 / 120, (t - np.sin(t)) / (t * t * t))
     return a, b, c
 

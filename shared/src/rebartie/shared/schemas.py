@@ -1,0 +1,302 @@
+"""The bus messages (pydantic v2) and the small models inside them; arrays stay NumPy.
+
+Every message carries `schema_version` (`rebartie.shared.SCHEMA_VERSION`) and `job_id`.
+Array fields are typed with `ArraySpec` (dtype, shape, finiteness, bounds), so a message
+holds NumPy arrays in Python, lists in `model_dump(mode="json")` (for the HTTP API) and raw
+buffers on the bus (`rebartie.shared.codec`). Arrays decoded from the bus are read-only
+views of the payload: copy one before changing it in place.
+
+Keys served and called (DESIGN.md): `rebartie/perception/nodes` takes a `PerceptionRequest`
+and answers a `PerceptionReply`; `rebartie/pose_sampler/sample` takes a `SampleRequest` and
+answers a `SampleReply`; either may answer an `ErrorReply`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    GetCoreSchemaHandler,
+    JsonValue,
+    NonNegativeFloat,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import core_schema
+
+from rebartie.shared import SCHEMA_VERSION, se3
+
+# Under this key of a dump or validation context the codec passes its table of buffers: an
+# object whose put(array) returns a reference for the header and take(reference) the array.
+ARRAY_CONTEXT_KEY = "rebartie.arrays"
+_UNIT_TOLERANCE = 1e-3  # a quaternion or rotation this far from unit/orthonormal is refused
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """Pydantic metadata for a NumPy array field: `dtype`, `shape` (None = any length),
+    whether values must be `finite`, and optional inclusive `bounds`.
+
+    Inputs of another dtype of the same kind are cast (float32 -> float64); other kinds
+    (float -> int, int -> bool) are refused.
+    """
+
+    dtype: str
+    shape: tuple[int | None, ...]
+    finite: bool = False
+    bounds: tuple[float, float] | None = None
+
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> core_schema.CoreSchema:
+        serializer = core_schema.plain_serializer_function_ser_schema(
+            self._serialize, info_arg=True
+        )
+        return core_schema.with_info_plain_validator_function(
+            self._validate, serialization=serializer
+        )
+
+    def _validate(self, value: Any, info: core_schema.ValidationInfo) -> np.ndarray:
+        """An array of this spec from an array, a list, or a codec buffer reference."""
+        arrays = info.context.get(ARRAY_CONTEXT_KEY) if isinstance(info.context, dict) else None
+        if arrays is not None:
+            value = arrays.take(value)
+        return self.check(value)
+
+    def check(self, value: Any) -> np.ndarray:
+        """`value` as an array of this spec; ValueError naming what is wrong."""
+        array = np.asarray(value)
+        target = np.dtype(self.dtype)
+        if array.dtype != target:
+            if array.size and not np.can_cast(array.dtype, target, casting="same_kind"):
+                raise ValueError(f"dtype {array.dtype} cannot stand for {target}")
+            array = array.astype(target)
+        expected = "(" + ", ".join("N" if n is None else str(n) for n in self.shape) + ")"
+        if array.ndim != len(self.shape) or any(
+            n is not None and n != size for n, size in zip(self.shape, array.shape, strict=True)
+        ):
+            raise ValueError(f"shape {array.shape}, expected {expected}")
+        if self.finite and not np.isfinite(array).all():
+            raise ValueError("holds NaN or Inf")
+        if self.bounds and array.size:
+            low, high = self.bounds
+            if not (array.min() >= low and array.max() <= high):
+                raise ValueError(f"values outside [{low:g}, {high:g}]")
+        return array
+
+    @staticmethod
+    def _serialize(value: np.ndarray, info: core_schema.SerializationInfo) -> Any:
+        """A buffer reference when the codec dumps, a list for JSON, else the array itself."""
+        arrays = info.context.get(ARRAY_CONTEXT_KEY) if isinstance(info.context, dict) else None
+        if arrays is not None:
+            return arrays.put(value)
+        return value.tolist() if info.mode == "json" else value
+
+
+Points = Annotated[np.ndarray, ArraySpec("float64", (None, 3), finite=True)]
+Colors = Annotated[np.ndarray, ArraySpec("float32", (None, 3), finite=True, bounds=(0.0, 1.0))]
+Labels = Annotated[np.ndarray, ArraySpec("int32", (None,))]
+Mask = Annotated[np.ndarray, ArraySpec("bool", (None,))]
+Scores = Annotated[np.ndarray, ArraySpec("float64", (None,), finite=True)]
+Transforms = Annotated[np.ndarray, ArraySpec("float64", (None, 4, 4), finite=True)]
+Vector3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+JobId = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:-]+$")]
+SamplerModel = Literal["predetect", "node"]
+
+
+class Pose(BaseModel):
+    """A rigid pose: `position` [x, y, z] metres and unit quaternion `quat_xyzw`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    position: Vector3
+    quat_xyzw: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
+
+    @field_validator("quat_xyzw")
+    @classmethod
+    def _unit_quaternion(cls, quat: tuple[float, ...]) -> tuple[float, ...]:
+        """Normalise a nearly unit quaternion (rounded input); refuse anything else."""
+        norm = math.sqrt(sum(q * q for q in quat))
+        if abs(norm - 1.0) > _UNIT_TOLERANCE:
+            raise ValueError(f"quaternion of norm {norm:.6g} is not a unit quaternion")
+        return tuple(q / norm for q in quat)
+
+    def to_matrix(self) -> np.ndarray:
+        """The pose as a rigid transform `(4, 4)` float64."""
+        return se3.pose_to_matrix(np.array(self.position), np.array(self.quat_xyzw))
+
+    @classmethod
+    def from_matrix(cls, transform: np.ndarray) -> Pose:
+        """The pose of a rigid transform `(4, 4)`; ValueError if it is not one."""
+        transform = np.asarray(transform, dtype=np.float64)
+        check_rigid(transform[None])
+        position, quat = se3.matrix_to_pose(transform)
+        return cls(position=tuple(position.tolist()), quat_xyzw=tuple(quat.tolist()))
+
+
+def check_rigid(transforms: np.ndarray) -> np.ndarray:
+    """`transforms (K, 4, 4)` unchanged if each is rigid (within 1e-3); ValueError otherwise."""
+    if transforms.ndim != 3 or transforms.shape[1:] != (4, 4):
+        raise ValueError(f"transforms have shape {transforms.shape}, expected (K, 4, 4)")
+    rotation = transforms[:, :3, :3]
+    gram_error = np.abs(np.swapaxes(rotation, 1, 2) @ rotation - np.eye(3)).max(initial=0.0)
+    bottom_error = np.abs(transforms[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(initial=0.0)
+    if not (gram_error <= _UNIT_TOLERANCE and bottom_error <= _UNIT_TOLERANCE):
+        raise ValueError("not a rigid transform (rotation not orthonormal or bad last row)")
+    if np.any(np.linalg.det(rotation) <= 0):
+        raise ValueError("not a rigid transform (a reflection)")
+    return transforms
+
+
+class Message(BaseModel):
+    """Base of every bus message: the schema version and the job it belongs to."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    schema_version: Literal[SCHEMA_VERSION] = SCHEMA_VERSION  # type: ignore[valid-type]
+    job_id: JobId
+
+
+class PerceptionRequest(Message):
+    """Find and order the nodes of a scene (`rebartie/perception/nodes`).
+
+    `points (N, 3)` metres, `colors (N, 3)` in [0, 1] or None, `t_prev` a tying pose near
+    some node (None: perception falls back on its own guess), `up` the scan's up direction,
+    `order` the tying order's name, `params` perception parameters by name.
+    """
+
+    points: Points
+    colors: Colors | None = None
+    t_prev: Pose | None = None
+    up: Vector3 = (0.0, 0.0, 1.0)
+    order: str = Field("paper", min_length=1, max_length=64)
+    params: dict[str, JsonValue] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PerceptionRequest:
+        if self.colors is not None and self.colors.shape != self.points.shape:
+            raise ValueError(f"colors {self.colors.shape} do not match points {self.points.shape}")
+        if math.hypot(*self.up) < 1e-9:
+            raise ValueError("up vector of zero length")
+        return self
+
+
+class PerceivedNode(BaseModel):
+    """One detected node: tying-order `index`, `center` metres, PCA `frame`, its `crop`
+    `(M, 3)` (the ball of NODE_CROP_RADIUS_M around the center), `flags` (names of doubts,
+    e.g. "few_points") and a `quality` in [0, 1] when perception rates it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    index: int = Field(ge=0)
+    center: Vector3
+    frame: Pose
+    crop: Points
+    flags: list[str] = Field(default_factory=list)
+    quality: float | None = Field(None, ge=0.0, le=1.0)
+
+
+class DebugLayers(BaseModel):
+    """Perception's intermediate results for logging, one value per point of `points`.
+
+    `points (N, 3)` is the cloud the layers index (the downsampled scene), `cluster_labels`
+    DBSCAN labels (-1 noise), `rebar_mask` the selected rebar cluster, `filter_mask` the
+    points the orthogonal-feature filter kept, `node_labels` each point's node index (-1
+    none); `global_frame` the PCA frame of the rebar cloud.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    points: Points
+    cluster_labels: Labels | None = None
+    rebar_mask: Mask | None = None
+    filter_mask: Mask | None = None
+    node_labels: Labels | None = None
+    global_frame: Pose | None = None
+
+    @model_validator(mode="after")
+    def _one_value_per_point(self) -> DebugLayers:
+        for name in ("cluster_labels", "rebar_mask", "filter_mask", "node_labels"):
+            layer = getattr(self, name)
+            if layer is not None and len(layer) != len(self.points):
+                raise ValueError(f"{name} has {len(layer)} values for {len(self.points)} points")
+        return self
+
+
+class PerceptionReply(Message):
+    """The nodes of a scene in tying order, with debug layers and per-stage timings (ms)."""
+
+    nodes: list[PerceivedNode]
+    debug: DebugLayers | None = None
+    t_prev_source: str = "given"
+    timings_ms: dict[str, NonNegativeFloat] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PerceptionReply:
+        if [node.index for node in self.nodes] != list(range(len(self.nodes))):
+            raise ValueError("node indices must be 0, 1, ... in tying order")
+        return self
+
+
+class SampleRequest(Message):
+    """Sample tying poses (`rebartie/pose_sampler/sample`): one per cloud of `clouds`.
+
+    `model` "predetect" (the whole scene, for T_prev) or "node" (node crops in one batch);
+    `n_samples` candidate poses per cloud; `seed` for a repeatable run.
+    """
+
+    model: SamplerModel
+    clouds: list[Points] = Field(min_length=1, max_length=1024)
+    n_samples: int = Field(32, ge=1, le=4096)
+    seed: int | None = Field(None, ge=0, lt=2**63)
+
+
+class SampledPose(BaseModel):
+    """The chosen tying `pose` of one cloud, its candidate `samples (K, 4, 4)` with `scores
+    (K,)`, a `confidence` in [0, 1], the gun's `clearance_m` and whether it `collides`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    pose: Pose
+    samples: Transforms
+    scores: Scores
+    confidence: float = Field(ge=0.0, le=1.0)
+    clearance_m: FiniteFloat | None = None
+    collides: bool = False
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SampledPose:
+        check_rigid(self.samples)
+        if len(self.scores) != len(self.samples):
+            raise ValueError(f"{len(self.scores)} scores for {len(self.samples)} samples")
+        return self
+
+
+class SampleReply(Message):
+    """One `SampledPose` per requested cloud, in order, and per-stage timings (ms)."""
+
+    model: SamplerModel
+    poses: list[SampledPose]
+    timings_ms: dict[str, NonNegativeFloat] = Field(default_factory=dict)
+
+
+class ErrorReply(Message):
+    """A service's answer when it cannot serve a query: a `code` (snake_case), a message for
+    the user, and the `service` that failed."""
+
+    code: str = Field(pattern=r"^[a-z][a-z0-9_]*$", max_length=64)
+    message: str = Field(max_length=4096)
+    service: str = Field(min_length=1, max_length=64)
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (PerceptionRequest, PerceptionReply, SampleRequest, SampleReply, ErrorReply)
+}
