@@ -28,7 +28,14 @@ ALIVE_PREFIX = "rebartie/alive"
 
 
 class BusError(RebartieError):
-    """A query got no answer in time, an error answer, or the bus could not be opened."""
+    """A query got no answer in time, an error answer, or the bus could not be opened.
+
+    `payload` holds the error reply's bytes when a service answered with an error.
+    """
+
+    def __init__(self, message: str, payload: bytes | None = None) -> None:
+        super().__init__(message)
+        self.payload = payload
 
 
 class BusSettings(BaseModel):
@@ -126,9 +133,8 @@ def request(session: zenoh.Session, key: str, payload: bytes, timeout_s: float) 
     for reply in replies:
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
-        error = BusError(f"{key} answered with an error")
-        error.payload = reply.err.payload.to_bytes()
-        raise error
+        error_payload = reply.err.payload.to_bytes() if reply.err is not None else b""
+        raise BusError(f"{key} answered with an error", payload=error_payload)
     raise BusError(f"no answer from {key} within {timeout_s:g} s (is the service running?)")
 
 
