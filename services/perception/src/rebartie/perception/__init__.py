@@ -1,0 +1,1 @@
+"""rebartie perception service (being built)."""

@@ -1,0 +1,1 @@
+"""rebartie pose_sampler service (being built)."""

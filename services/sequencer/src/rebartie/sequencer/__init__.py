@@ -1,0 +1,1 @@
+"""rebartie sequencer service (being built)."""
