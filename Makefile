@@ -25,9 +25,10 @@ demo: setup ## run the main job on a generated 16-node scan with obstacles
 test: setup ## run the test suite
 	$(PY) -m pytest -q
 
-lint: setup ## ruff lint and format check
+lint: setup ## ruff lint and format check, mypy on the shared package
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	cd shared/src && ../../$(VENV)/bin/mypy --config-file ../../mypy.ini -p rebartie.shared
 
 format: setup ## apply ruff's formatting and fixes
 	$(VENV)/bin/ruff format .

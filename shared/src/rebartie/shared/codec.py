@@ -144,7 +144,7 @@ def _assemble(header: bytes, buffers: list[np.ndarray]) -> bytes:
     head = _PREFIX.pack(MAGIC, len(header)) + header
     parts: list[bytes | memoryview] = [head, bytes(_aligned(len(head)) - len(head))]
     for buffer in buffers:
-        parts.append(memoryview(buffer.reshape(-1)).cast("B"))
+        parts.append(buffer.reshape(-1).data.cast("B"))
         parts.append(bytes(_aligned(buffer.nbytes) - buffer.nbytes))
     return b"".join(parts)
 

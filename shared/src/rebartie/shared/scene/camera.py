@@ -121,7 +121,9 @@ def cast_rays(camera: Camera, meshes: list[o3d.geometry.TriangleMesh]) -> RayHit
         raycaster.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
     origin, directions = pixel_rays(camera)
     rays = np.concatenate([np.broadcast_to(origin, directions.shape), directions], axis=1)
-    result = raycaster.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+    # open3d's stubs drop the dtype and device defaults of Tensor(np_array)
+    ray_tensor = o3d.core.Tensor(rays.astype(np.float32))  # type: ignore[call-overload]
+    result = raycaster.cast_rays(ray_tensor)
     distance = result["t_hit"].numpy().astype(float)
     hit = np.flatnonzero(np.isfinite(distance))
     normal = result["primitive_normals"].numpy()[hit].astype(float)

@@ -141,7 +141,8 @@ def _free_form_specs(args: argparse.Namespace) -> list[SceneSpec]:
     for number in range(count):
         seed = args.seed + number
         name = args.name if count == 1 else f"{args.name}-{number:03d}"
-        transform = _transform(args.transform, seed)
+        matrix = _transform(args.transform, seed)
+        transform = None if matrix is None else tuple(map(tuple, matrix.tolist()))
         specs.append(dataclasses.replace(base, name=name, seed=seed, transform=transform))
     return specs
 

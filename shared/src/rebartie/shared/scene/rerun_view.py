@@ -75,7 +75,9 @@ def _log_poses(recording, scene: Scene) -> None:
     for node in scene.nodes:
         position, quat = matrix_to_pose(node.pose)
         path = f"scene/poses/{node.index}"
-        recording.log(path, rr.Transform3D(translation=position, quaternion=quat))
+        recording.log(
+            path, rr.Transform3D(translation=position, quaternion=rr.Quaternion(xyzw=quat))
+        )
         recording.log(
             f"{path}/axes",
             rr.Arrows3D(
@@ -96,7 +98,9 @@ def _log_camera(recording, scene: Scene) -> None:
 
     camera = scene.camera
     position, quat = matrix_to_pose(camera.pose)
-    recording.log("scene/camera", rr.Transform3D(translation=position, quaternion=quat))
+    recording.log(
+        "scene/camera", rr.Transform3D(translation=position, quaternion=rr.Quaternion(xyzw=quat))
+    )
     recording.log(
         "scene/camera",
         rr.Pinhole(

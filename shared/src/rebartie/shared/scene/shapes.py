@@ -15,7 +15,8 @@ def box_mesh(size: np.ndarray, pose: np.ndarray) -> o3d.geometry.TriangleMesh:
     size = np.asarray(size, dtype=float)
     mesh = o3d.geometry.TriangleMesh.create_box(*size)
     mesh.translate(-size / 2)
-    return mesh.transform(pose)
+    mesh.transform(pose)  # in place
+    return mesh
 
 
 def cylinder_mesh(radius: float, length: float, pose: np.ndarray) -> o3d.geometry.TriangleMesh:
@@ -23,7 +24,8 @@ def cylinder_mesh(radius: float, length: float, pose: np.ndarray) -> o3d.geometr
     mesh = o3d.geometry.TriangleMesh.create_cylinder(
         radius=radius, height=length, resolution=CYLINDER_SEGMENTS, split=1
     )
-    return mesh.transform(pose)
+    mesh.transform(pose)  # in place
+    return mesh
 
 
 def axis_pose(center: np.ndarray, direction: np.ndarray) -> np.ndarray:

@@ -113,7 +113,7 @@ def _lay_out(
         view_half_extent(spec), spec.fov_deg, spec.image_size, spec.camera_distance_m
     )
     mesh_pose = make_transform(
-        tilt_rotation(spec.tilt_deg), [spec.offset_m[0], distance, spec.offset_m[1]]
+        tilt_rotation(spec.tilt_deg), np.array([spec.offset_m[0], distance, spec.offset_m[1]])
     )
     bars = [bar.moved(mesh_pose) for bar in mesh_bars]
     view = View(camera.width / 2 / camera.fx, camera.height / 2 / camera.fy)
@@ -140,7 +140,9 @@ def hidden_crossings(spec: SceneSpec) -> np.ndarray:
     raycaster = o3d.t.geometry.RaycastingScene()
     for bar in bars:
         raycaster.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(bar_mesh(bar)))
-    result = raycaster.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+    # open3d's stubs drop the dtype and device defaults of Tensor(np_array)
+    ray_tensor = o3d.core.Tensor(rays.astype(np.float32))  # type: ignore[call-overload]
+    result = raycaster.cast_rays(ray_tensor)
     hit = result["geometry_ids"].numpy().astype(np.int64) == owners.ravel()
     hit &= np.abs(result["t_hit"].numpy() - distance) < PROBE_TOLERANCE_M
     both_bars_seen = hit.reshape(-1, 2, 2).any(axis=2).all(axis=1)
@@ -169,8 +171,8 @@ def _crossing_probes(
 
 def tilt_rotation(tilt_deg: tuple[float, float, float]) -> np.ndarray:
     """Rotation `(3, 3)` of small tilts about x, then y, then z (degrees)."""
-    rx, ry, rz = np.radians(tilt_deg)
-    return so3_exp([0, 0, rz]) @ so3_exp([0, ry, 0]) @ so3_exp([rx, 0, 0])
+    about_x, about_y, about_z = np.diag(np.radians(tilt_deg))  # rotation vectors (3,)
+    return so3_exp(about_z) @ so3_exp(about_y) @ so3_exp(about_x)
 
 
 def view_half_extent(spec: SceneSpec) -> np.ndarray:

@@ -115,8 +115,8 @@ def _draw_spec(definition: SuiteDefinition, index: int, rng: np.random.Generator
         layer_gap_m=round(float(rng.uniform(0.10, 0.20)), 3),
         overhang=float(rng.uniform(0.3, 0.6)),
         horizontal_in_front=bool(rng.random() < 0.5),
-        tilt_deg=tuple(float(v) for v in rng.uniform(-4.0, 4.0, 3)),
-        offset_m=tuple(float(v) for v in rng.uniform(-0.04, 0.04, 2)),
+        tilt_deg=_draw_tilt_deg(rng),
+        offset_m=_draw_offset_m(rng),
         obstacles=definition.obstacles,
         noise_std_m=float(rng.uniform(*NOISE_STD_RANGE_M)) if definition.noisy else 0.0,
         outlier_fraction=float(rng.uniform(0.002, 0.01)) if definition.noisy else 0.002,
@@ -125,3 +125,15 @@ def _draw_spec(definition: SuiteDefinition, index: int, rng: np.random.Generator
     fitted = fit_distance(view_half_extent(spec), spec.fov_deg, spec.image_size)
     distance = float(np.clip(fitted * rng.uniform(1.0, 1.25), MIN_DISTANCE_M, MAX_DISTANCE_M))
     return dataclasses.replace(spec, camera_distance_m=distance)
+
+
+def _draw_tilt_deg(rng: np.random.Generator) -> tuple[float, float, float]:
+    """Mesh tilts about x, y and z, each uniform in [-4, 4) degrees."""
+    about_x, about_y, about_z = rng.uniform(-4.0, 4.0, 3)
+    return float(about_x), float(about_y), float(about_z)
+
+
+def _draw_offset_m(rng: np.random.Generator) -> tuple[float, float]:
+    """Mesh center off the optical axis along x and z, each uniform in [-0.04, 0.04) m."""
+    along_x, along_z = rng.uniform(-0.04, 0.04, 2)
+    return float(along_x), float(along_z)

@@ -1,0 +1,43 @@
+"""Point-cloud scans as NumPy arrays: read and write `.ply`, `.pcd`, `.xyz` and `.npz` files.
+
+Everything is parsed with NumPy so that a malformed file is refused with a `ScanError`
+that names the file and the problem, never a traceback.
+
+Accepted contents:
+- `.ply`: ascii, binary_little_endian or binary_big_endian; a `vertex` element with x, y, z
+  (any numeric type) and optionally red, green, blue (uchar 0-255, ushort 0-65535 or
+  float 0-1); other properties are ignored and other elements (faces...) are skipped.
+- `.pcd`: DATA ascii, binary or binary_compressed (LZF); FIELDS x y z and optionally a
+  packed `rgb` or `rgba` field; other fields are ignored.
+- `.xyz`: text, whitespace- or comma-separated, 3 columns (x y z) or 6 (x y z r g b);
+  colours in [0, 1], or integers 0-255 when any exceeds 1; `#` lines are comments.
+- `.npz`: `points (N, 3)` and optional `colors (N, 3)` in [0, 1] (or uint8); never unpickled.
+
+Non-finite coordinates: points with NaN or Inf coordinates are dropped and counted in
+`Scan.dropped` while they are at most `max_nonfinite_fraction` of the file (default 0.1 %,
+stray returns); more than that means a broken export and the file is refused. Exception:
+in an organised `.pcd` (HEIGHT > 1) an all-NaN point is PCL's mark for a pixel without a
+return, so those are always dropped (and counted). Colours must be finite and in [0, 1]
+(a slack of 1e-6 is clipped).
+"""
+
+from rebartie.shared.scan_io.common import (
+    DEFAULT_MAX_NONFINITE_FRACTION,
+    DEFAULT_MAX_POINTS,
+    SCAN_EXTENSIONS,
+)
+from rebartie.shared.scan_io.lzf import lzf_decompress
+from rebartie.shared.scan_io.reading import Scan, read_scan, read_scan_bytes
+from rebartie.shared.scan_io.writing import scan_to_bytes, write_scan
+
+__all__ = [
+    "DEFAULT_MAX_NONFINITE_FRACTION",
+    "DEFAULT_MAX_POINTS",
+    "SCAN_EXTENSIONS",
+    "Scan",
+    "lzf_decompress",
+    "read_scan",
+    "read_scan_bytes",
+    "scan_to_bytes",
+    "write_scan",
+]

@@ -1,0 +1,233 @@
+"""PCD scans: read DATA ascii, binary or binary_compressed; write ascii or binary."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+
+from rebartie.shared.scan_io.common import (
+    FormatError,
+    RowField,
+    check_count,
+    color_bytes,
+    row_dtype,
+    split_header,
+    text_rows,
+    text_table,
+    xyz_columns,
+)
+from rebartie.shared.scan_io.lzf import lzf_decompress
+
+_PCD_END = re.compile(rb"^DATA[^\n]*\n", re.MULTILINE)
+_PCD_TYPES = {"F": "f", "I": "i", "U": "u"}
+PCD_WRITE_ENCODINGS = ("ascii", "binary")
+
+_Default = TypeVar("_Default", bound=int | None)
+
+
+@dataclass
+class _PcdHeader:
+    """The parsed header of a PCD file."""
+
+    fields: list[str]
+    dtypes: list[np.dtype]
+    counts: list[int]
+    width: int
+    height: int
+    points: int
+    data: str
+
+    def row_fields(self) -> list[RowField]:
+        """(name, little-endian dtype, COUNT) of each field."""
+        return list(zip(self.fields, self.dtypes, self.counts, strict=True))
+
+    def row_dtype(self) -> np.dtype:
+        """Structured dtype of one point (sub-arrays for COUNT > 1)."""
+        return row_dtype(self.row_fields())
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def read_pcd(data: bytes, max_points: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Points, colours and the mask of absent (organised NaN) points of a PCD file."""
+    text, start = split_header(data, _PCD_END, "PCD")
+    header = _parse_pcd_header(text)
+    check_count(header.points, max_points)
+    missing = [axis for axis in "xyz" if axis not in header.fields]
+    if missing:
+        raise FormatError(f"PCD FIELDS lack {', '.join(missing)}")
+    if any(header.counts[header.fields.index(axis)] != 1 for axis in "xyz"):
+        raise FormatError("PCD fields x, y, z must have COUNT 1")
+    body = data[start:]
+    if header.data == "ascii":
+        table = _pcd_ascii_rows(body, header)
+    elif header.data == "binary":
+        table = _pcd_binary_rows(body, header)
+    else:
+        table = _pcd_compressed_rows(body, header)
+    points = xyz_columns(table)
+    absent = np.isnan(points).all(axis=1) if header.height > 1 else np.zeros(len(points), bool)
+    return points, _pcd_colors(table), absent
+
+
+def _parse_pcd_header(text: str) -> _PcdHeader:
+    """Check and parse the header lines of a PCD file."""
+    entries: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        words = line.split()
+        if words and not words[0].startswith("#"):
+            entries[words[0].upper()] = words[1:]
+    for key in ("FIELDS", "SIZE", "TYPE", "DATA"):
+        if key not in entries:
+            raise FormatError(f"PCD header has no {key} line")
+    fields = entries["FIELDS"]
+    counts = _pcd_integers(entries.get("COUNT", ["1"] * len(fields)), "COUNT")
+    if 0 in counts:
+        raise FormatError("PCD COUNT of 0")
+    sizes = _pcd_integers(entries["SIZE"], "SIZE")
+    if not len(fields) == len(sizes) == len(entries["TYPE"]) == len(counts):
+        raise FormatError("PCD FIELDS, SIZE, TYPE and COUNT have different lengths")
+    if len(set(fields)) != len(fields):
+        raise FormatError("PCD FIELDS repeat a name")
+    dtypes = [_pcd_dtype(kind, size) for kind, size in zip(entries["TYPE"], sizes, strict=True)]
+    width = _pcd_single(entries, "WIDTH", None)
+    height = _pcd_single(entries, "HEIGHT", 1)
+    points = _pcd_single(entries, "POINTS", None if width is None else width * height)
+    if points is None:
+        raise FormatError("PCD header has neither POINTS nor WIDTH")
+    if width is not None and width * height != points:
+        raise FormatError(f"PCD WIDTH x HEIGHT = {width * height} but POINTS = {points}")
+    mode = entries["DATA"][0].lower() if entries["DATA"] else ""
+    if mode not in ("ascii", "binary", "binary_compressed"):
+        raise FormatError(f"PCD DATA '{mode}' is not ascii, binary or binary_compressed")
+    return _PcdHeader(fields, dtypes, counts, width or points, height, points, mode)
+
+
+def _pcd_integers(words: list[str], key: str) -> list[int]:
+    """Non-negative integers of a PCD header line."""
+    if not all(word.isdigit() for word in words):
+        raise FormatError(f"PCD {key} holds a value that is not a non-negative integer")
+    return [int(word) for word in words]
+
+
+def _pcd_single(entries: dict[str, list[str]], key: str, default: _Default) -> int | _Default:
+    """One non-negative integer header value, or `default` when the line is absent."""
+    if key not in entries:
+        return default
+    values = _pcd_integers(entries[key], key)
+    if len(values) != 1:
+        raise FormatError(f"PCD {key} should hold one value")
+    return values[0]
+
+
+def _pcd_dtype(kind: str, size: int) -> np.dtype:
+    """Little-endian NumPy dtype of a PCD TYPE letter and SIZE in bytes."""
+    valid = {"F": (4, 8), "I": (1, 2, 4, 8), "U": (1, 2, 4, 8)}
+    if kind not in valid or size not in valid[kind]:
+        raise FormatError(f"PCD field of TYPE {kind} and SIZE {size} is not supported")
+    return np.dtype(f"<{_PCD_TYPES[kind]}{size}")
+
+
+def _pcd_ascii_rows(body: bytes, header: _PcdHeader) -> np.ndarray:
+    """Structured rows of an ASCII PCD body, each value cast to its declared type."""
+    lines = [line for line in body.splitlines() if line.strip()]
+    if len(lines) != header.points:
+        raise FormatError(f"header declares {header.points} points but {len(lines)} rows follow")
+    return text_rows(lines, header.row_fields(), "point")
+
+
+def _pcd_binary_rows(body: bytes, header: _PcdHeader) -> np.ndarray:
+    """Structured rows of a binary (row-major) PCD body, viewed without a copy."""
+    dtype = header.row_dtype()
+    needed = header.points * dtype.itemsize
+    if len(body) < needed:
+        raise FormatError(
+            f"truncated: header declares {header.points} points ({needed} bytes), "
+            f"only {len(body)} bytes follow"
+        )
+    if len(body) - needed >= max(dtype.itemsize, 1):
+        raise FormatError(
+            f"header declares {header.points} points but {len(body) - needed} further bytes follow"
+        )
+    return np.frombuffer(body, dtype, header.points)
+
+
+def _pcd_compressed_rows(body: bytes, header: _PcdHeader) -> np.ndarray:
+    """Structured rows of a binary_compressed PCD body: LZF of the fields one after another."""
+    if len(body) < 8:
+        raise FormatError("truncated: binary_compressed data has no size words")
+    compressed, raw = (int(v) for v in np.frombuffer(body, "<u4", 2))
+    dtype = header.row_dtype()
+    if raw != header.points * dtype.itemsize:
+        raise FormatError(
+            f"binary_compressed data unpacks to {raw} bytes, "
+            f"{header.points} points need {header.points * dtype.itemsize}"
+        )
+    if len(body) - 8 < compressed:
+        raise FormatError(
+            f"truncated: {compressed} compressed bytes declared, {len(body) - 8} present"
+        )
+    columns = lzf_decompress(body[8 : 8 + compressed], raw)
+    rows = np.empty(header.points, dtype)
+    offset = 0
+    for name in header.fields:
+        field = dtype[name]
+        values = np.frombuffer(
+            columns, field.base, header.points * int(np.prod(field.shape)), offset
+        )
+        rows[name] = values.reshape((header.points, *field.shape))
+        offset += values.nbytes
+    return rows
+
+
+def _pcd_colors(table: np.ndarray) -> np.ndarray | None:
+    """Colours `(N, 3)` float32 in [0, 1] from a packed `rgb` / `rgba` field (0x00RRGGBB bits)."""
+    names = table.dtype.names or ()  # always structured rows, here
+    name = next((n for n in ("rgb", "rgba") if n in names), None)
+    if name is None:
+        return None
+    if table.dtype[name].itemsize != 4 or table.dtype[name].shape:
+        raise FormatError(f"PCD field '{name}' must be one 4-byte value per point")
+    packed = np.ascontiguousarray(table[name]).view("<u4")
+    channels = np.stack([(packed >> shift) & 0xFF for shift in (16, 8, 0)], axis=1)
+    return (channels / 255.0).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def pcd_bytes(points: np.ndarray, colors: np.ndarray | None, encoding: str) -> bytes:
+    """A PCD v0.7 file: x, y, z as F 4, colours as PCL's packed float `rgb`.
+
+    Coordinates are float32 (0.5 um rounding at 10 m), as PCL, Open3D and CloudCompare all
+    read them (Open3D 0.20 reads binary F 8 coordinates as zeros).
+    """
+    fields = ["x", "y", "z"] + (["rgb"] if colors is not None else [])
+    header = [
+        "# .PCD v0.7 - Point Cloud Data file format (written by rebartie)",
+        "VERSION 0.7",
+        f"FIELDS {' '.join(fields)}",
+        f"SIZE {' '.join('4' * len(fields))}",
+        f"TYPE {' '.join('F' * len(fields))}",
+        f"COUNT {' '.join('1' * len(fields))}",
+        f"WIDTH {len(points)}",
+        "HEIGHT 1",
+        "VIEWPOINT 0 0 0 1 0 0 0",
+        f"POINTS {len(points)}",
+        f"DATA {encoding}",
+    ]
+    head = ("\n".join(header) + "\n").encode("ascii")
+    rows = np.empty((len(points), len(fields)), "<f4")
+    rows[:, :3] = points
+    if colors is not None:
+        channels = color_bytes(colors).astype(np.uint32)
+        packed = (channels[:, 0] << 16) | (channels[:, 1] << 8) | channels[:, 2]
+        rows[:, 3] = packed.view("<f4")
+    if encoding == "binary":
+        return head + rows.tobytes()
+    # nine significant digits bring every float32 back bit for bit, packed rgb included
+    return head + text_table(rows.astype(np.float64), ["%.9g"] * len(fields))

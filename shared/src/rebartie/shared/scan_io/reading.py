@@ -1,0 +1,117 @@
+"""Read a scan file or its bytes into a `Scan`: dispatch on the extension, then shared checks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rebartie.shared.errors import ScanError
+from rebartie.shared.scan_io.common import (
+    DEFAULT_MAX_NONFINITE_FRACTION,
+    DEFAULT_MAX_POINTS,
+    FormatError,
+    checked_colors,
+    scan_format,
+)
+from rebartie.shared.scan_io.npz import read_npz
+from rebartie.shared.scan_io.pcd import read_pcd
+from rebartie.shared.scan_io.ply import read_ply
+from rebartie.shared.scan_io.xyz import read_xyz
+
+# (data, max_points) -> points (N, 3), colours (N, 3) or None, mask (N,) of absent points or None
+FormatReader = Callable[[bytes, int], tuple[np.ndarray, np.ndarray | None, np.ndarray | None]]
+_READERS: dict[str, FormatReader] = {
+    ".ply": read_ply,
+    ".pcd": read_pcd,
+    ".xyz": read_xyz,
+    ".npz": read_npz,
+}
+
+
+@dataclass(frozen=True)
+class Scan:
+    """A point cloud read from a file: `points (N, 3)` float64 metres, `colors (N, 3)`
+    float32 in [0, 1] or None, the file's `path`, and how many non-finite points were
+    `dropped` while reading."""
+
+    points: np.ndarray
+    colors: np.ndarray | None
+    path: str
+    dropped: int = 0
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def read_scan(
+    path: str | Path,
+    max_points: int = DEFAULT_MAX_POINTS,
+    max_nonfinite_fraction: float = DEFAULT_MAX_NONFINITE_FRACTION,
+) -> Scan:
+    """Read a scan file (`.ply`, `.pcd`, `.xyz`, `.npz`) into a `Scan`; ScanError if unusable."""
+    path = Path(path)
+    scan_format(path.name)  # refuse an unknown extension before touching the disk
+    if not path.exists():
+        raise ScanError(f"{path}: no such file")
+    if not path.is_file():
+        raise ScanError(f"{path}: not a regular file")
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ScanError(f"{path}: cannot read ({error.strerror})") from None
+    return parse_scan(data, str(path), path.name, max_points, max_nonfinite_fraction)
+
+
+def read_scan_bytes(
+    data: bytes,
+    filename: str,
+    max_points: int = DEFAULT_MAX_POINTS,
+    max_nonfinite_fraction: float = DEFAULT_MAX_NONFINITE_FRACTION,
+) -> Scan:
+    """Parse the bytes of an uploaded scan file named `filename` (its extension: the format)."""
+    return parse_scan(bytes(data), filename, filename, max_points, max_nonfinite_fraction)
+
+
+def parse_scan(
+    data: bytes, name: str, filename: str, max_points: int, max_nonfinite_fraction: float
+) -> Scan:
+    """Dispatch on the extension of `filename`, then apply the shared checks of `_finish`."""
+    suffix = scan_format(filename)
+    if not data:
+        raise ScanError(f"{name}: file is empty")
+    try:
+        points, colors, absent = _READERS[suffix](data, max_points)
+    except FormatError as error:
+        raise ScanError(f"{name}: {error}") from None
+    return _finish(name, points, colors, absent, max_points, max_nonfinite_fraction)
+
+
+def _finish(
+    name: str,
+    points: np.ndarray,
+    colors: np.ndarray | None,
+    absent: np.ndarray | None,
+    max_points: int,
+    max_nonfinite_fraction: float,
+) -> Scan:
+    """Drop absent and (few) non-finite points, check colours, count and size; build the Scan."""
+    keep = np.ones(len(points), bool) if absent is None else ~absent
+    nonfinite = keep & ~np.isfinite(points).all(axis=1)
+    n_bad, n_present = int(nonfinite.sum()), int(keep.sum())
+    if n_bad > max_nonfinite_fraction * n_present:
+        raise ScanError(
+            f"{name}: {n_bad} of {n_present} points have NaN or Inf coordinates "
+            f"(more than {max_nonfinite_fraction:.2%} are refused)"
+        )
+    keep &= ~nonfinite
+    if colors is not None:
+        colors = checked_colors(name, colors[keep])
+    points = np.ascontiguousarray(points[keep], dtype=np.float64)
+    if len(points) == 0:
+        raise ScanError(f"{name}: holds no points")
+    if len(points) > max_points:
+        raise ScanError(f"{name}: {len(points)} points exceed the limit of {max_points}")
+    return Scan(points, colors, name, dropped=int(len(keep) - len(points)))
