@@ -249,11 +249,13 @@ class SampleRequest(Message):
     """Sample tying poses (`rebartie/pose_sampler/sample`): one per cloud of `clouds`.
 
     `model` "predetect" (the whole scene, for T_prev) or "node" (node crops in one batch);
-    `n_samples` candidate poses per cloud; `seed` for a repeatable run.
+    `n_samples` candidate poses per cloud; `seed` for a repeatable run; `clearance_cloud`
+    the points the gun must clear at every pose (None: each cloud itself).
     """
 
     model: SamplerModel
     clouds: list[Points] = Field(min_length=1, max_length=1024)
+    clearance_cloud: Points | None = None
     n_samples: int = Field(32, ge=1, le=4096)
     seed: int | None = Field(None, ge=0, lt=2**63)
 
