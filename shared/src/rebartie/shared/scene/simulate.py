@@ -25,7 +25,7 @@ from rebartie.shared.scene.truth import (
     LABEL_OBSTACLE,
     LABEL_REBAR,
     TruthNode,
-    paper_order,
+    structural_order,
     tying_pose,
     visible_point_counts,
 )
@@ -256,7 +256,9 @@ def _truth_nodes(
     """The ground-truth nodes in the paper's tying order (all in the scan frame)."""
     centers = np.array([axis_contact(bars[c.bars[0]], bars[c.bars[1]]) for c in crossings])
     normal = mesh_pose[:3, 1]
-    order = paper_order(centers, mesh_pose[:3, :3], spec.spacing_m / 2)
+    layers = np.array([c.layer for c in crossings])
+    rows = np.array([c.row for c in crossings])
+    order = structural_order(centers, mesh_pose[:3, :3], layers, rows)
     visible = visible_point_counts(points, labels, centers)
     nodes = []
     for index, k in enumerate(order):

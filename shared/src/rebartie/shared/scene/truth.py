@@ -82,18 +82,52 @@ def group_ranks(values: np.ndarray, tolerance: float) -> np.ndarray:
     return ranks
 
 
-def paper_order(centers: np.ndarray, frame: np.ndarray, tolerance: float) -> np.ndarray:
+def paper_order(
+    centers: np.ndarray, frame: np.ndarray, tolerance: float, depth_tolerance: float | None = None
+) -> np.ndarray:
     """Indices `(N,)` that put node centers `(N, 3)` in the paper's default tying order.
 
     In `frame` `(3, 3)` (columns x, y = normal away from the camera, z = up) nodes go by -y
     (the far layer first), then +z (bottom row first), then +x; coordinates closer than
-    `tolerance` (half the bar spacing) count as equal.
+    `tolerance` (half the bar spacing) count as equal, depths closer than `depth_tolerance`
+    (default `tolerance`; half the layer gap where layers are closer than a spacing) too.
+    Rows are grouped within each layer, so a layer shifted by half a spacing cannot chain
+    rows.
     """
     local = centers @ frame
-    neg_y = group_ranks(-local[:, 1], tolerance)
-    z = group_ranks(local[:, 2], tolerance)
-    x = group_ranks(local[:, 0], tolerance)
-    return np.lexsort((x, z, neg_y))
+    layer = group_ranks(-local[:, 1], tolerance if depth_tolerance is None else depth_tolerance)
+    row = _ranks_within(local[:, 2], layer, tolerance)
+    return np.lexsort((local[:, 0], row, layer))
+
+
+def structural_order(
+    centers: np.ndarray, frame: np.ndarray, layers: np.ndarray, rows: np.ndarray
+) -> np.ndarray:
+    """The paper's order `(N,)` from known structure: each node's `layers` and `rows` `(N,)`.
+
+    Layers go by their mean -y (far first), rows within a layer by their mean z (bottom
+    first), nodes within a row by x: the ground truth needs no grouping tolerance.
+    """
+    local = centers @ frame
+    layer_key = _group_mean(-local[:, 1], layers)
+    row_key = _group_mean(local[:, 2], layers * (rows.max() + 1) + rows)
+    return np.lexsort((local[:, 0], row_key, layer_key))
+
+
+def _group_mean(values: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """Each value replaced by the mean of its group `(N,)`."""
+    _, inverse = np.unique(groups, return_inverse=True)
+    sums = np.bincount(inverse, weights=values)
+    return (sums / np.bincount(inverse))[inverse]
+
+
+def _ranks_within(values: np.ndarray, groups: np.ndarray, tolerance: float) -> np.ndarray:
+    """`group_ranks` of `values` computed separately inside each of `groups`."""
+    ranks = np.zeros(len(values), dtype=int)
+    for group in np.unique(groups):
+        members = groups == group
+        ranks[members] = group_ranks(values[members], tolerance)
+    return ranks
 
 
 def visible_point_counts(
