@@ -16,29 +16,42 @@ from importlib.metadata import entry_points
 from rebartie.shared.errors import RebartieError
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every installed package's subcommands."""
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The top-level parser with the installed packages' subcommands.
+
+    When `argv` names a command (or `eval PART`), only that entry point is loaded, so a
+    command pays for its own imports (torch, open3d) and not for every other package's.
+    """
+    argv = argv or []
     parser = argparse.ArgumentParser(
         prog="rebartie", description="Plan robotic rebar tying from a 3D scan."
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    _register_group(subparsers, "rebartie.commands")
+    named = _register_group(subparsers, "rebartie.commands", argv[:1])
     evaluate = subparsers.add_parser("eval", help="evaluate a part against the paper")
-    _register_group(
-        evaluate.add_subparsers(dest="evaluation", metavar="PART"), "rebartie.evaluations"
-    )
+    if not named:  # `eval PART`, or no command yet: the evaluations are wanted
+        _register_group(
+            evaluate.add_subparsers(dest="evaluation", metavar="PART"),
+            "rebartie.evaluations",
+            argv[1:2] if argv[:1] == ["eval"] else [],
+        )
     return parser
 
 
-def _register_group(subparsers: argparse._SubParsersAction, group: str) -> None:
-    """Let every installed entry point of `group` add its subparser."""
-    for entry in sorted(entry_points(group=group), key=lambda e: e.name):
+def _register_group(subparsers: argparse._SubParsersAction, group: str, named: list[str]) -> bool:
+    """Let the entry points of `group` add their subparsers: only the one `named` if there
+    is one (then True), else all of them."""
+    entries = sorted(entry_points(group=group), key=lambda e: e.name)
+    chosen = [entry for entry in entries if [entry.name] == named]
+    for entry in chosen or entries:
         entry.load()(subparsers)
+    return bool(chosen)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Parse, dispatch, and turn rebartie errors into one-line messages."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
