@@ -26,3 +26,31 @@ def test_a_user_error_is_one_line_and_exit_code_2(tmp_path, capsys):
     code = main(["generate", "--out", str(tmp_path), "--layout", "grid", "--rows", "0"])
     assert code == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_score_compares_a_plan_with_the_truth_node_by_node(tmp_path, capsys):
+    import json
+
+    truth = {
+        "nodes": [
+            {
+                "index": i,
+                "center": [0.2 * i, 1.0, 0.0],
+                "pose": {"position": [0.2 * i, 1.0, 0.0], "quat_xyzw": [0, 0, 0, 1]},
+            }
+            for i in range(3)
+        ]
+    }
+    plan_nodes = [dict(node) for node in truth["nodes"][:2]]  # the third node is missed
+    plan_nodes[1] = {
+        **plan_nodes[1],
+        "pose": {"position": [0.2, 1.002, 0.0], "quat_xyzw": [0, 0, 0.7071068, 0.7071068]},
+    }
+    (tmp_path / "truth.json").write_text(json.dumps(truth))
+    (tmp_path / "job.json").write_text(json.dumps({"result": {"nodes": plan_nodes}}))
+    assert main(["score", str(tmp_path / "job.json"), str(tmp_path / "truth.json")]) == 0
+    out = capsys.readouterr().out
+    # node 1 is 2 mm off and a quarter turn away, which the crossing's symmetry forgives
+    assert "   1      1            0.0         2.0            0.0" in out
+    assert "found 2/3 nodes, precision 1.000, order matches" in out
+    assert "R_s(T_g=1) 66.7%" in out

@@ -1,0 +1,251 @@
+"""Fit the two bars of a crossing near a node and place the node where their axes meet.
+
+The orthogonal filter's points lie on the visible front surface, about a bar radius in
+front of the axes; the true node center (the contact point of two touching bars) is the
+midpoint of the common perpendicular of the two bar axes. Each bar's axis is found by a
+circle fit to its cross-section, so the center is right even with noise and thick bars.
+The same fit tells a real crossing (two line-like bars that touch) from a false one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rebartie.perception.geometry import (
+    circle_side,
+    common_perpendicular,
+    cross3,
+    fit_circle,
+    principal_axes,
+)
+
+
+@dataclass(frozen=True)
+class BarFit:
+    """One bar near a node: axis point `(3,)`, unit direction `(3,)`, radius and RMS (m)."""
+
+    point: np.ndarray
+    direction: np.ndarray
+    radius: float
+    residual_m: float  # RMS distance of the inlier points from the fitted surface
+    inliers: float  # share of the bar's points on its fitted surface
+    count: int
+    arms: int  # sides of the node (0-2) along which the bar is seen
+
+
+@dataclass(frozen=True)
+class CrossingFit:
+    """Two bars fitted near a node; `center` `(3,)` is where their axes meet (metres).
+
+    `normal` `(3,)` is the mesh normal at the node, pointing from the visible surface
+    toward the axes (away from the camera); `gap_m` the distance between the two axes;
+    `explained` the share of the points within two diameters of the center lying on one
+    of the two bars.
+    """
+
+    center: np.ndarray
+    normal: np.ndarray
+    bars: tuple[BarFit, BarFit]
+    gap_m: float
+    explained: float
+
+    @property
+    def arms(self) -> int:
+        """Number of bar arms (0-4) seen leaving the node."""
+        return self.bars[0].arms + self.bars[1].arms
+
+
+def in_plane_directions(
+    offsets: np.ndarray, normal: np.ndarray, inner_radius: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Two perpendicular in-plane unit directions `(3,)` of a right-angle cross of offsets.
+
+    Angles of the offsets `(M, 3)` beyond `inner_radius` are taken four times: both bars
+    (four arms 90 degrees apart) then point the same way, and the mean of exp(4i theta)
+    gives the cross's angle. Its length (0-1) says how cross- or line-like the points are.
+    """
+    e1 = cross3(normal, np.array([1.0, 0.0, 0.0]))
+    if np.linalg.norm(e1) < 0.5:
+        e1 = cross3(normal, np.array([0.0, 1.0, 0.0]))
+    e1 /= np.linalg.norm(e1)
+    e2 = cross3(normal, e1)
+    a, b = offsets @ e1, offsets @ e2
+    far = np.hypot(a, b) > inner_radius
+    if not far.any():
+        return e1, e2, 0.0
+    moment = np.mean(np.exp(4j * np.arctan2(b[far], a[far])))
+    angle = np.angle(moment) / 4
+    u1 = np.cos(angle) * e1 + np.sin(angle) * e2
+    return u1, cross3(normal, u1), float(abs(moment))
+
+
+def bar_section(
+    offsets: np.ndarray, direction: np.ndarray, normal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A bar's refined axis direction `(3,)`, cross-section axes (lateral, depth) and the
+    offsets' 2-D cross-section coordinates `(M, 2)`.
+
+    The direction is the bar points' principal axis when they are elongated enough to
+    trust it, else the given in-plane `direction`.
+    """
+    _, variances, axes = principal_axes(offsets)
+    axis = axes[:, 0] if variances[0] > 6 * variances[1] else direction
+    axis = axis if axis @ direction >= 0 else -axis
+    depth = normal - (normal @ axis) * axis
+    depth /= np.linalg.norm(depth)
+    lateral = cross3(depth, axis)
+    return axis, lateral, depth, np.column_stack([offsets @ lateral, offsets @ depth])
+
+
+def fit_bar(
+    offsets: np.ndarray, direction: np.ndarray, normal: np.ndarray, radius_guess: float
+) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    """Axis point `(3,)` (relative to the offsets' origin), direction `(3,)`, radius, RMS and
+    inlier share of one bar.
+
+    The cross-section is fitted with a circle whose center lies along +`normal` from the
+    visible surface (the side away from the camera).
+    """
+    axis, lateral, depth, section = bar_section(offsets, direction, normal)
+    center, radius, rms, inliers = fit_circle(section, radius_guess, side=np.array([0.0, 1.0]))
+    return center[0] * lateral + center[1] * depth, axis, radius, rms, inliers
+
+
+def curvature_vote(
+    offsets: np.ndarray, members: list[np.ndarray], directions: tuple, normal: np.ndarray
+) -> float:
+    """Sum over bars of +1/-1: is each bar's arc center along +`normal` from its points?"""
+    vote = 0.0
+    for member, direction in zip(members, directions, strict=True):
+        if member.sum() >= 6:
+            _, _, _, section = bar_section(offsets[member], direction, normal)
+            vote += np.sign(circle_side(section)[1])
+    return vote
+
+
+def bar_lines(
+    offsets: np.ndarray, u1: np.ndarray, u2: np.ndarray, diameter_m: float
+) -> tuple[float, float]:
+    """In-plane lateral offsets (metres) of the two bars' lines from the offsets' origin.
+
+    Bar k's points away from the crossing (beyond a diameter along u_k, within 1.5
+    diameters across) spread evenly over its width: their median lateral offset is the
+    bar's line, wherever the node guess fell.
+    """
+    lines = []
+    for along_axis, across_axis in ((u1, u2), (u2, u1)):
+        along, across = offsets @ along_axis, offsets @ across_axis
+        arm = (np.abs(along) > diameter_m) & (np.abs(across) < 1.5 * diameter_m)
+        lines.append(float(np.median(across[arm])) if arm.sum() >= 3 else 0.0)
+    return lines[0], lines[1]
+
+
+def assign_to_bars(
+    offsets: np.ndarray, u1: np.ndarray, u2: np.ndarray, lines: tuple[float, float], tube_m: float
+) -> list[np.ndarray]:
+    """Masks `(M,)` of the offsets on bar 1 and on bar 2, outside the crossing's core.
+
+    A point is on bar k if it lies in-plane within `tube_m` of line k (`lines`: each
+    line's lateral offset) and farther than `tube_m` from the other line: in the core the
+    front bar hides the back one, and its points would bend the back bar's cross-section.
+    """
+    to_line1, to_line2 = np.abs(offsets @ u2 - lines[0]), np.abs(offsets @ u1 - lines[1])
+    return [(to_line1 < tube_m) & (to_line2 >= tube_m), (to_line2 < tube_m) & (to_line1 >= tube_m)]
+
+
+def count_arms(along: np.ndarray, reach_m: float, min_points: int) -> int:
+    """How many sides (0-2) of the node hold at least `min_points` beyond `reach_m`."""
+    return int((along > reach_m).sum() >= min_points) + int((along < -reach_m).sum() >= min_points)
+
+
+def fit_crossing(
+    points: np.ndarray,
+    guess: np.ndarray,
+    diameter_m: float,
+    away: np.ndarray | None = None,
+    min_bar_points: int = 8,
+    noise_m: float = 0.0,
+) -> CrossingFit | None:
+    """Fit two bars to the points `(M, 3)` around a node guess `(3,)`; None if not two bars.
+
+    `diameter_m` is a typical bar diameter (sets the tube and the start radius); `away`
+    `(3,)` orients the normal away from the camera; without it the bars' curvature does.
+    `noise_m` is the sensor noise (standard deviation, metres) the surface checks allow.
+    With `away`, only points within 1.5 diameters of the guess along it are used.
+    """
+    if away is not None:
+        # other layers and obstacles in front of or behind the node stay out of the fit
+        depth = (points - guess) @ (away / np.linalg.norm(away))
+        points = points[np.abs(depth) < 1.5 * diameter_m + 3 * noise_m + 0.002]
+    offsets = points - guess
+    if len(offsets) < 2 * min_bar_points:
+        return None
+    normal = principal_axes(offsets)[2][:, 2]
+    u1, u2, _ = in_plane_directions(offsets, normal, diameter_m)
+    tube = 0.5 * diameter_m + max(3 * noise_m, 0.15 * diameter_m) + 0.002
+    members = assign_to_bars(offsets, u1, u2, bar_lines(offsets, u1, u2, diameter_m), tube)
+    if min(m.sum() for m in members) < min_bar_points:
+        return None
+    if away is not None:
+        normal = normal if normal @ away >= 0 else -normal
+    elif curvature_vote(offsets, members, (u1, u2), normal) < 0:
+        normal = -normal
+    # cross-sections from near the node only: farther out an obstacle may touch the bar
+    near = [
+        m & (np.abs(offsets @ u) < 2 * diameter_m) for m, u in zip(members, (u1, u2), strict=True)
+    ]
+    if min(m.sum() for m in near) < min_bar_points:
+        return None
+    fits = [
+        fit_bar(offsets[m], u, normal, diameter_m / 2) for m, u in zip(near, (u1, u2), strict=True)
+    ]
+    center, gap = common_perpendicular(
+        guess + fits[0][0], fits[0][1], guess + fits[1][0], fits[1][1]
+    )
+    bars = tuple(
+        _bar_fit(points[m], guess + f[0], f, center, diameter_m, min_bar_points)
+        for m, f in zip(members, fits, strict=True)
+    )
+    # judged near the node: an obstacle touching a bar farther out does not make it false
+    core = np.linalg.norm(points - center, axis=1) < 2 * diameter_m
+    explained = explained_share(points[core], bars, noise_m)
+    return CrossingFit(center, normal, bars, gap, explained)
+
+
+def _bar_fit(
+    points: np.ndarray,
+    axis_point: np.ndarray,
+    fit: tuple,
+    center: np.ndarray,
+    diameter_m: float,
+    min_points: int,
+) -> BarFit:
+    """Bundle one bar's fit with how many arms it shows around the node `center`."""
+    _, direction, radius, residual, inliers = fit
+    along = (points - center) @ direction
+    arms = count_arms(along, diameter_m + radius, max(3, min_points // 2))
+    return BarFit(axis_point, direction, radius, residual, inliers, len(points), arms)
+
+
+def distance_to_axis(points: np.ndarray, bar: BarFit) -> np.ndarray:
+    """Distance `(M,)` in metres of points `(M, 3)` from a fitted bar's axis line."""
+    relative = points - bar.point
+    return np.linalg.norm(relative - np.outer(relative @ bar.direction, bar.direction), axis=1)
+
+
+def surface_tolerance(radius_m: float, noise_m: float) -> float:
+    """How far (metres) a point of a bar of `radius_m` may lie off its fitted surface, for a
+    sensor noise `noise_m`: three noise deviations, a tenth of the radius for shape
+    (ribs, voxels), 1 mm slack."""
+    return max(3 * noise_m, 0.1 * radius_m) + 0.001
+
+
+def explained_share(points: np.ndarray, bars: tuple[BarFit, BarFit], noise_m: float) -> float:
+    """Share of points `(M, 3)` lying on the surface of either fitted bar."""
+    on_bar = np.zeros(len(points), dtype=bool)
+    for bar in bars:
+        tolerance = surface_tolerance(bar.radius, noise_m)
+        on_bar |= np.abs(distance_to_axis(points, bar) - bar.radius) < tolerance
+    return float(on_bar.mean()) if len(points) else 0.0

@@ -1,0 +1,167 @@
+"""From the orthogonal filter's points to verified nodes: clustering, fitting, checking."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rebartie.perception.clustering import dbscan_labels
+from rebartie.perception.crossing import CrossingFit, fit_crossing, surface_tolerance
+from rebartie.perception.params import PerceptionParams
+
+
+@dataclass(frozen=True)
+class NodeCandidate:
+    """A cluster of filter points: its DBSCAN `label`, mean `(3,)` (the paper's node), size."""
+
+    label: int
+    mean: np.ndarray
+    count: int
+
+
+@dataclass(frozen=True)
+class CheckedNode:
+    """A candidate after the bar fit: `center` `(3,)`, the fit (None if none), the verdict
+    (`reason` is empty when accepted) and flags for nodes seen too poorly to tie."""
+
+    candidate: NodeCandidate
+    center: np.ndarray
+    fit: CrossingFit | None
+    reason: str
+    flags: tuple[str, ...]
+
+    @property
+    def accepted(self) -> bool:
+        """True when the candidate passed every check."""
+        return not self.reason
+
+
+def node_candidates(
+    kept: np.ndarray, eps_m: float, min_points: int
+) -> tuple[np.ndarray, list[NodeCandidate]]:
+    """DBSCAN labels `(K,)` of the filter's kept points `(K, 3)` and one candidate per cluster."""
+    labels = dbscan_labels(kept, eps_m, min_points)
+    candidates = [
+        NodeCandidate(k, kept[labels == k].mean(axis=0), int(np.sum(labels == k)))
+        for k in range(int(labels.max()) + 1 if len(labels) else 0)
+    ]
+    return labels, candidates
+
+
+def check_fit(
+    fit: CrossingFit | None,
+    guess: np.ndarray,
+    diameter_m: float,
+    noise_m: float,
+    params: PerceptionParams,
+) -> tuple[str, tuple[str, ...]]:
+    """Why a fit is not a real crossing ('' if it is), and its quality flags.
+
+    A real crossing is two line-like bars of sensible size that touch (axes about
+    r1 + r2 apart), seen on at least `min_arms` sides, explaining most nearby points.
+    Obstacle corners and faces fail the explained share, the bar sizes or the surface
+    residual (set by the sensor `noise_m`); bar ends and stray filter hits fail the arm
+    count.
+    """
+    if fit is None:
+        return "no two bars", ()
+    radii = np.array([bar.radius for bar in fit.bars])
+    reach = params.fit_radius_factor * diameter_m
+    if not np.all((radii > 0.25 * diameter_m / 2) & (radii < 2.0 * diameter_m / 2)):
+        return "bar size", ()
+    if any(
+        bar.residual_m > surface_tolerance(bar.radius, noise_m) or bar.inliers < 0.6
+        for bar in fit.bars
+    ):
+        return "not round bars", ()
+    if fit.arms < params.min_arms:
+        return "too few bar arms", ()
+    if fit.explained < params.min_explained:
+        return "not two bars alone", ()
+    if abs(fit.gap_m - radii.sum()) > 0.5 * radii.sum() + 3 * noise_m + 0.001:
+        return "bars do not touch", ()
+    if np.linalg.norm(fit.center - guess) > reach:
+        return "center far from the filter points", ()
+    return "", quality_flags(fit, params)
+
+
+def quality_flags(fit: CrossingFit, params: PerceptionParams) -> tuple[str, ...]:
+    """Flags of an accepted node seen too poorly to tie without a look."""
+    flags = []
+    if min(bar.count for bar in fit.bars) < 3 * params.min_bar_points:
+        flags.append("sparse")
+    if any(bar.residual_m > 0.5 * bar.radius for bar in fit.bars):
+        flags.append("noisy")
+    if fit.explained < 0.85:
+        flags.append("cluttered")
+    return tuple(flags)
+
+
+def check_candidates(
+    candidates: list[NodeCandidate],
+    cloud: np.ndarray,
+    tree: cKDTree,
+    diameter_m: float,
+    noise_m: float,
+    away: np.ndarray | None,
+    params: PerceptionParams,
+) -> list[CheckedNode]:
+    """Fit and check every candidate against the fine cloud `(M, 3)` (with its tree).
+
+    A fit whose center moved in-plane by over a fifth of a diameter is fitted once more
+    from there: the bars' core, where the front bar hides the back one, is then centred.
+    """
+    radius = params.fit_radius_factor * diameter_m
+    checked = []
+    for candidate in candidates:
+        guess = candidate.mean
+        fit = None
+        for _ in range(2):
+            local = _thinned(cloud[tree.query_ball_point(guess, radius)], params.max_fit_points)
+            fit = (
+                fit_crossing(local, guess, diameter_m, away, params.min_bar_points, noise_m) or fit
+            )
+            if fit is None:
+                break
+            move = fit.center - guess
+            if np.linalg.norm(move - (move @ fit.normal) * fit.normal) < 0.2 * diameter_m:
+                break
+            guess = fit.center
+        reason, flags = check_fit(fit, candidate.mean, diameter_m, noise_m, params)
+        center = fit.center if fit is not None and params.refine_centers else candidate.mean
+        checked.append(CheckedNode(candidate, center, fit, reason, flags))
+    return checked
+
+
+def _thinned(points: np.ndarray, limit: int) -> np.ndarray:
+    """At most `limit` of `points` `(M, 3)`, evenly spread over their order (a tree's)."""
+    if len(points) <= limit:
+        return points
+    return points[np.linspace(0, len(points) - 1, limit).astype(np.int64)]
+
+
+def near_any(points: np.ndarray, centers: np.ndarray, radius_m: float) -> np.ndarray:
+    """Mask `(K,)` of points `(K, 3)` within `radius_m` of any center `(C, 3)`."""
+    if len(centers) == 0 or len(points) == 0:
+        return np.zeros(len(points), dtype=bool)
+    return cKDTree(centers).query(points, distance_upper_bound=radius_m)[0] < radius_m
+
+
+def merge_duplicates(nodes: list[CheckedNode], min_distance_m: float) -> list[CheckedNode]:
+    """Accepted nodes with duplicates (centers closer than `min_distance_m`) dropped,
+    keeping the best fit: the most nearby points on its two bars, then the lowest residual."""
+
+    def quality(node: CheckedNode) -> tuple[float, float]:
+        fit = node.fit
+        if fit is None:
+            return (0.0, 0.0)
+        return (fit.explained, -max(bar.residual_m for bar in fit.bars))
+
+    accepted = sorted((n for n in nodes if n.accepted), key=quality, reverse=True)
+    kept: list[CheckedNode] = []
+    for node in accepted:
+        if all(np.linalg.norm(node.center - k.center) >= min_distance_m for k in kept):
+            kept.append(node)
+    return kept

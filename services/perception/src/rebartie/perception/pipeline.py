@@ -1,0 +1,501 @@
+"""`perceive`: from a scan to ordered, verified nodes with their crops (Sections III-B-D).
+
+Stages: voxel grids; large flat surfaces set aside; DBSCAN clusters; the bar diameter; the
+orthogonal feature filter on a bar skeleton; node clusters; a two-bar fit per node that
+refines its center and rejects false nodes; rebar clusters; PCA frames; order; crops.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rebartie.perception.clustering import (
+    attach_fragments,
+    dbscan_labels,
+    drop_small_clusters,
+    reference_counts,
+    select_rebar_clusters,
+)
+from rebartie.perception.crops import voxel_crops
+from rebartie.perception.frames import node_frame, ordering_frame
+from rebartie.perception.node_search import detect_nodes
+from rebartie.perception.nodes import (
+    CheckedNode,
+    check_candidates,
+    merge_duplicates,
+    node_candidates,
+)
+from rebartie.perception.ordering import (
+    estimate_spacing,
+    layer_tolerance,
+    order_nodes,
+    parse_order,
+)
+from rebartie.perception.orthogonal_filter import FilterResult, run_orthogonal_filter
+from rebartie.perception.params import PerceptionParams
+from rebartie.perception.result import DetectedNode, PerceptionResult
+from rebartie.perception.scale import estimate_bar_diameter
+from rebartie.perception.surfaces import flat_surface_mask
+from rebartie.perception.timing import StageTimer
+from rebartie.perception.voxels import VoxelGrid, voxel_downsample, voxel_grid
+from rebartie.shared.errors import ScanError
+from rebartie.shared.se3 import make_transform
+
+FALLBACK_SOURCE = "fallback:node-clusters"  # no T-prev: every cluster holding a verified node
+LADDER_DIAMETERS_M = (0.012, 0.02, 0.032)  # tried when the first bar diameter finds no node
+
+
+@dataclass
+class _Scan:
+    """A scan on its voxel grids: the fine `grid` (centroids `(F, 3)`, each point's voxel),
+    coarse centroids `(C, 3)` and each fine voxel's coarse voxel `(F,)`, the coarse voxels
+    on flat surfaces `(C,)`, cluster labels per fine voxel `(F,)`, and the clustered fine
+    voxels (`clustered` indices, `cloud` their centroids, `tree` over them)."""
+
+    grid: VoxelGrid
+    coarse: np.ndarray
+    coarse_of_fine: np.ndarray
+    flat_coarse: np.ndarray
+    fine_labels: np.ndarray
+    clustered: np.ndarray
+    cloud: np.ndarray
+    tree: cKDTree
+
+    @property
+    def fine(self) -> np.ndarray:
+        """Fine voxel centroids `(F, 3)`."""
+        return self.grid.centroids
+
+    @property
+    def fine_of_point(self) -> np.ndarray:
+        """Each input point's fine voxel `(N,)`."""
+        return self.grid.voxel_of_point
+
+    def on_points(self, fine_values: np.ndarray) -> np.ndarray:
+        """Per-fine-voxel values `(F,)` carried to every input point `(N,)`."""
+        return fine_values[self.fine_of_point]
+
+    def cloud_to_points(self, cloud_mask: np.ndarray) -> np.ndarray:
+        """A mask over the clustered fine voxels carried to every input point `(N,)`."""
+        fine_mask = np.zeros(len(self.fine), dtype=bool)
+        fine_mask[self.clustered] = cloud_mask
+        return self.on_points(fine_mask)
+
+
+@dataclass
+class _Detection:
+    """The node search at one bar diameter: the filter's result, every checked node and
+    the away-from-camera direction the nodes agree on (None if unknown)."""
+
+    diameter: float
+    filtered: FilterResult
+    checked: list[CheckedNode]
+    away: np.ndarray | None
+
+
+def checked_points(points: np.ndarray) -> np.ndarray:
+    """Points as a float64 `(N, 3)` array, refused with a ScanError if unusable."""
+    array = np.asarray(points, dtype=float)
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ScanError(f"points must have shape (N, 3), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ScanError("points hold NaN or infinite coordinates")
+    return array
+
+
+def checked_transform(t_prev: np.ndarray | None) -> np.ndarray | None:
+    """T-prev as a `(4, 4)` float64 rigid transform (or None), refused if it is not one."""
+    if t_prev is None:
+        return None
+    matrix = np.asarray(t_prev, dtype=float)
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise ScanError(f"t_prev must be a finite 4x4 matrix, got shape {matrix.shape}")
+    rotation = matrix[:3, :3]
+    if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-5):
+        raise ScanError("t_prev is not a rigid transform (its rotation is not orthonormal)")
+    return matrix
+
+
+def perceive(
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    t_prev: np.ndarray | None = None,
+    up: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 1.0),
+    params: PerceptionParams | None = None,
+    order: str = "paper",
+) -> PerceptionResult:
+    """Detect, check, order and crop the rebar nodes of a scan `(N, 3)` (metres).
+
+    `t_prev` `(4, 4)`, the pre-detection pose near some node, picks the reference rebar
+    cluster and orients the frames (its z axis points from the gun into the mesh); without
+    it every cluster holding a verified node is rebar and the bars' curvature orients the
+    frames. `up` `(3,)` is the scan's vertical. `order` is `paper`, `serpentine` or three
+    signed axes (see `parse_order`). `colors` are accepted for the API and not used.
+    """
+    del colors  # geometry alone decides; colours vary too much between scans
+    timer = StageTimer()
+    points, t_prev = checked_points(points), checked_transform(t_prev)
+    params = params or PerceptionParams()
+    keys, serpentine = parse_order(order)
+    up_axis = np.asarray(up, dtype=float) / np.linalg.norm(up)
+    rng = np.random.default_rng(params.seed)
+    scan = _prepare(points, params, timer)
+    if scan is None:
+        return _empty_result(len(points), t_prev, params, timer)
+    detection = _detect(scan, params, rng, t_prev, timer)
+    with timer("select"):
+        nodes = merge_duplicates(detection.checked, max(2 * detection.diameter, 0.04))
+        rebar_fine, nodes = _rebar_selection(scan, nodes, t_prev, params)
+    with timer("frames"):
+        frame = _frame(scan.fine[rebar_fine], nodes, up_axis, detection.away, scan.fine)
+    with timer("order"):
+        nodes, tolerance = _ordered(nodes, frame, detection.diameter, params, keys, serpentine)
+    centers = np.array([n.center for n in nodes]).reshape(-1, 3)
+    with timer("crops"):
+        crops = _crops(points, scan, rebar_fine, centers, params)
+    return _result(scan, detection, nodes, crops, frame, rebar_fine, tolerance, t_prev, timer)
+
+
+def _crops(
+    points: np.ndarray,
+    scan: _Scan,
+    rebar_fine: np.ndarray,
+    centers: np.ndarray,
+    params: PerceptionParams,
+) -> list[np.ndarray]:
+    """Node crops from the input points of the rebar clusters (a point lies at most a
+    voxel diagonal from its voxel's centroid)."""
+    if len(centers) == 0:
+        return []
+    reach = np.sqrt(3) * params.voxel_size_m
+    return voxel_crops(
+        points,
+        scan.grid,
+        scan.tree,
+        scan.clustered,
+        centers,
+        params.crop_radius_m,
+        reach,
+        usable=rebar_fine[scan.clustered],
+    )
+
+
+def _prepare(points: np.ndarray, params: PerceptionParams, timer: StageTimer) -> _Scan | None:
+    """Voxel grids, flat surfaces and DBSCAN clusters of a scan (None: nothing clustered)."""
+    with timer("voxels"):
+        if len(points) == 0:
+            return None
+        grid = voxel_grid(points, params.voxel_size_m)
+        coarse, coarse_of_fine = voxel_downsample(grid.centroids, params.cluster_voxel_m)
+    with timer("surfaces"):
+        flat_coarse = _flat_surfaces(coarse, params)
+    with timer("clusters"):
+        fine_labels = _cluster(coarse, flat_coarse, params)[coarse_of_fine]
+    clustered = np.flatnonzero(fine_labels >= 0)
+    if len(clustered) < 10:
+        return None
+    cloud = grid.centroids[clustered]
+    return _Scan(
+        grid, coarse, coarse_of_fine, flat_coarse, fine_labels, clustered, cloud, cKDTree(cloud)
+    )
+
+
+def _detect(
+    scan: _Scan,
+    params: PerceptionParams,
+    rng: np.random.Generator,
+    t_prev: np.ndarray | None,
+    timer: StageTimer,
+) -> _Detection:
+    """The node search, repeated at a better bar diameter when the first guess was off.
+
+    The scan-wide estimate can be thrown by obstacles that look like thick bars, or fail
+    on noisy thick bars; the bars fitted at accepted nodes are far more reliable: when
+    their diameter differs from the guess by over a quarter, the search runs again at it.
+    With no node at all, a ladder of stock sizes is tried. The run accepting most wins.
+    Without T-prev, the side the bars bulge toward (the camera's) orients the fits.
+    """
+    with timer("scale"):
+        diameter, noise, seen_away = _bar_scale(scan, params, rng)
+    away = seen_away if t_prev is None else t_prev[:3, 2]
+    runs = [_detect_at(scan, diameter, noise, params, rng, away, timer)]
+    if params.bar_diameter_m is not None:
+        return runs[0]
+    fitted = _node_diameter(runs[0].checked)
+    if fitted is not None and abs(fitted - diameter) > 0.25 * fitted:
+        runs.append(_detect_at(scan, fitted, noise, params, rng, away, timer))
+    elif fitted is None:
+        for size in LADDER_DIAMETERS_M:
+            if abs(size - diameter) > 0.25 * size:
+                runs.append(_detect_at(scan, size, noise, params, rng, away, timer))
+    return max(runs, key=lambda run: sum(c.accepted for c in run.checked))
+
+
+def _detect_at(
+    scan: _Scan,
+    diameter: float,
+    noise: float,
+    params: PerceptionParams,
+    rng: np.random.Generator,
+    away: np.ndarray | None,
+    timer: StageTimer,
+) -> _Detection:
+    """Orthogonal filter, node candidates and bar fits at one bar diameter (metres)."""
+    with timer("filter"):
+        filtered = run_orthogonal_filter(scan.cloud, diameter, params, rng)
+    with timer("fit"):
+        checked, away = _checked_nodes(filtered, scan, diameter, noise, away, params)
+    return _Detection(diameter, filtered, checked, away)
+
+
+def _node_diameter(checked: list[CheckedNode]) -> float | None:
+    """Diameter (metres) of the thicker bar at the median accepted node, None without nodes.
+
+    Per node the thicker of its two bars, so a mesh of thin and thick bars gives the thick
+    one; the median, so a few false nodes on obstacles do not move it.
+    """
+    radii = [max(bar.radius for bar in c.fit.bars) for c in checked if c.accepted and c.fit]
+    return float(2 * np.median(radii)) if radii else None
+
+
+def _result(
+    scan: _Scan,
+    detection: _Detection,
+    nodes: list[CheckedNode],
+    crops: list[np.ndarray],
+    frame: np.ndarray,
+    rebar_fine: np.ndarray,
+    tolerance: float,
+    t_prev: np.ndarray | None,
+    timer: StageTimer,
+) -> PerceptionResult:
+    """Assemble the public result with its debug layers over the input points."""
+    detected = [
+        _detected(i, n, c, frame) for i, (n, c) in enumerate(zip(nodes, crops, strict=True))
+    ]
+    rejected = [c for c in detection.checked if not c.accepted]
+    origin = scan.fine[rebar_fine].mean(axis=0) if rebar_fine.any() else np.zeros(3)
+    return PerceptionResult(
+        nodes=detected,
+        cluster_labels=scan.on_points(scan.fine_labels),
+        surface_mask=scan.on_points(scan.flat_coarse[scan.coarse_of_fine]),
+        rebar_mask=scan.on_points(rebar_fine),
+        filter_mask=scan.cloud_to_points(detection.filtered.point_mask()),
+        node_labels=_node_labels(scan, detection, [n.center for n in detected]),
+        global_frame=make_transform(frame, origin),
+        timings_ms=timer.finish(),
+        t_prev_source="given" if t_prev is not None else FALLBACK_SOURCE,
+        bar_diameter_m=_measured_diameter(nodes, detection.diameter),
+        order_tolerance_m=tolerance,
+        rejected_centers=np.array([c.center for c in rejected]).reshape(-1, 3),
+        rejected_reasons=tuple(c.reason for c in rejected),
+    )
+
+
+def _flat_surfaces(coarse: np.ndarray, params: PerceptionParams) -> np.ndarray:
+    """Mask `(C,)` of coarse voxels on large flat surfaces (none when switched off)."""
+    if not params.remove_flat_surfaces:
+        return np.zeros(len(coarse), dtype=bool)
+    return flat_surface_mask(coarse, params.surface_distance_m, seed=params.seed)
+
+
+def _cluster(coarse: np.ndarray, flat: np.ndarray, params: PerceptionParams) -> np.ndarray:
+    """DBSCAN labels `(C,)` of the coarse voxels off flat surfaces (-1 elsewhere); small
+    clusters join a big one within twice Eps, or are left as noise."""
+    labels = np.full(len(coarse), -1, dtype=np.int64)
+    open_voxels = np.flatnonzero(~flat)
+    points = coarse[open_voxels]
+    raw = dbscan_labels(points, params.cluster_eps_m, params.cluster_min_points)
+    big = drop_small_clusters(raw, params.min_cluster_points)
+    labels[open_voxels] = attach_fragments(points, raw, big, 2 * params.cluster_eps_m)
+    return labels
+
+
+def _bar_scale(
+    scan: _Scan, params: PerceptionParams, rng: np.random.Generator
+) -> tuple[float, float, np.ndarray | None]:
+    """Bar diameter, sensor noise (metres) and the away direction the bars' curvature
+    shows: the given diameter, else the scan's large-bar estimate, else the default.
+
+    The filter and the fits scale with the larger bars of a mesh that mixes sizes: at
+    that scale thin bars still look like lines, while at a thin bar's scale a thick bar's
+    surface looks like a plane.
+    """
+    pool = scan.coarse[np.unique(scan.coarse_of_fine[scan.clustered])]
+    estimate = estimate_bar_diameter(scan.cloud, pool, rng)
+    if estimate is None:
+        return params.bar_diameter_m or params.default_bar_diameter_m, 0.0, None
+    return params.bar_diameter_m or estimate.large, estimate.noise, estimate.away
+
+
+def _checked_nodes(
+    filtered: FilterResult,
+    scan: _Scan,
+    diameter: float,
+    noise: float,
+    away: np.ndarray | None,
+    params: PerceptionParams,
+) -> tuple[list[CheckedNode], np.ndarray | None]:
+    """Find and check nodes, all oriented by one away direction when one is known.
+
+    Without T-prev the best-supported candidates orient themselves by their bars'
+    curvature and vote on the away direction the others then use. If none of them is a
+    node, every node orients itself; they then vote, and the fits (accepted or not) that
+    disagree with the vote are redone with it.
+    """
+    cloud, tree = scan.cloud, scan.tree
+    kept, scores = filtered.kept_points, filtered.score[filtered.kept]
+    if away is None:
+        away = _away_by_curvature(kept, cloud, tree, diameter, noise, params)
+    checked = detect_nodes(kept, scores, cloud, tree, diameter, noise, away, params)
+    if away is not None:
+        return checked, away
+    normals = np.array([c.fit.normal for c in checked if c.accepted]).reshape(-1, 3)
+    if len(normals) == 0:
+        return checked, None
+    away = _consensus_direction(normals)
+    redo = [i for i, c in enumerate(checked) if c.fit is not None and c.fit.normal @ away < 0]
+    again = check_candidates(
+        [checked[i].candidate for i in redo], cloud, tree, diameter, noise, away, params
+    )
+    for i, refit in zip(redo, again, strict=True):
+        checked[i] = refit
+    return checked, away
+
+
+def _away_by_curvature(
+    kept: np.ndarray,
+    cloud: np.ndarray,
+    tree: cKDTree,
+    diameter: float,
+    noise: float,
+    params: PerceptionParams,
+    voters: int = 8,
+) -> np.ndarray | None:
+    """The away-from-camera direction `(3,)` the best `voters` candidates agree on, or None."""
+    _, candidates = node_candidates(kept, params.node_eps_factor * diameter, params.node_min_points)
+    best = sorted(candidates, key=lambda c: -c.count)[:voters]
+    checked = check_candidates(best, cloud, tree, diameter, noise, None, params)
+    normals = np.array([c.fit.normal for c in checked if c.accepted]).reshape(-1, 3)
+    return _consensus_direction(normals) if len(normals) else None
+
+
+def _consensus_direction(normals: np.ndarray) -> np.ndarray:
+    """Unit mean `(3,)` of normals `(K, 3)` taken as one axis, on the majority's side."""
+    axis = (normals * np.sign(normals @ normals[0])[:, None]).sum(axis=0)
+    side = np.sign(np.sum(np.sign(normals @ axis))) or 1.0
+    return side * axis / np.linalg.norm(axis)
+
+
+def _rebar_selection(
+    scan: _Scan, nodes: list[CheckedNode], t_prev: np.ndarray | None, params: PerceptionParams
+) -> tuple[np.ndarray, list[CheckedNode]]:
+    """Mask `(F,)` of the fine voxels in rebar clusters, and the nodes lying in them."""
+    cloud_labels = scan.fine_labels[scan.clustered]
+    centers = np.array([n.center for n in nodes]).reshape(-1, 3)
+    node_clusters = (
+        cloud_labels[cKDTree(scan.cloud).query(centers)[1]] if len(nodes) else np.zeros(0, int)
+    )
+    radii = np.array([np.mean([b.radius for b in n.fit.bars]) if n.fit else 0.0 for n in nodes])
+    reference = None
+    if t_prev is not None:
+        reference = reference_counts(
+            scan.fine,
+            scan.fine_labels,
+            t_prev[:3, 3],
+            params.reference_radius_m,
+            params.reference_search_m,
+        )
+    rebar_ids = select_rebar_clusters(node_clusters, radii, reference)
+    keep = np.isin(node_clusters, rebar_ids)
+    return np.isin(scan.fine_labels, rebar_ids), [n for n, k in zip(nodes, keep, strict=True) if k]
+
+
+def _frame(
+    rebar_points: np.ndarray,
+    nodes: list[CheckedNode],
+    up: np.ndarray,
+    away: np.ndarray | None,
+    fine: np.ndarray,
+) -> np.ndarray:
+    """The ordering frame `(3, 3)`; with no away direction, the camera is at the origin."""
+    cloud = rebar_points if len(rebar_points) >= 3 else fine
+    if away is None:
+        mean = cloud.mean(axis=0)
+        away = mean / np.linalg.norm(mean) if np.linalg.norm(mean) > 1e-9 else np.array([0, 1.0, 0])
+    normals = np.array([n.fit.normal for n in nodes if n.fit is not None]).reshape(-1, 3)
+    return ordering_frame(cloud, normals, up, away)
+
+
+def _ordered(
+    nodes: list[CheckedNode],
+    frame: np.ndarray,
+    diameter: float,
+    params: PerceptionParams,
+    keys: tuple[str, str, str],
+    serpentine: bool,
+) -> tuple[list[CheckedNode], float]:
+    """The nodes in tying order and the grouping tolerance used (half the bar spacing)."""
+    centers = np.array([n.center for n in nodes]).reshape(-1, 3)
+    tolerance = params.order_tolerance_m
+    if tolerance is None:
+        spacing = estimate_spacing(centers, frame, same_layer_m=max(3 * diameter, 0.03))
+        tolerance = 0.5 * spacing if spacing is not None else 0.05
+    # layers by the bars' measured size: the search scale can run well above it
+    layers = layer_tolerance(tolerance, _measured_diameter(nodes, diameter))
+    order = order_nodes(centers, frame, tolerance, keys, serpentine, layers)
+    return [nodes[i] for i in order], tolerance
+
+
+def _detected(index: int, node: CheckedNode, crop: np.ndarray, frame: np.ndarray) -> DetectedNode:
+    """The public form of an accepted node (accepted nodes always have a fit)."""
+    fit = node.fit
+    radii = (fit.bars[0].radius, fit.bars[1].radius)
+    return DetectedNode(
+        index, node.center, node_frame(fit, node.center, frame), crop, node.flags, radii
+    )
+
+
+def _measured_diameter(nodes: list[CheckedNode], searched: float) -> float:
+    """Median diameter (metres) of the bars fitted at the nodes, else the searched one."""
+    radii = [bar.radius for node in nodes if node.fit for bar in node.fit.bars]
+    return float(2 * np.median(radii)) if radii else searched
+
+
+def _node_labels(scan: _Scan, detection: _Detection, centers: list[np.ndarray]) -> np.ndarray:
+    """Per input point `(N,)`: the tying index of the node whose filter points it fed, the
+    nearest node within two bar diameters of its passing candidate (-1: none)."""
+    filtered = detection.filtered
+    label = np.full(len(filtered.candidates), -1, dtype=np.int64)
+    if centers:
+        distance, index = cKDTree(np.array(centers)).query(filtered.candidates)
+        label = np.where(filtered.kept & (distance < 2 * detection.diameter), index, -1)
+    fine_label = np.full(len(scan.fine), -1, dtype=np.int64)
+    fine_label[scan.clustered] = label[filtered.point_candidates()]
+    return scan.on_points(fine_label)
+
+
+def _empty_result(
+    count: int,
+    t_prev: np.ndarray | None,
+    params: PerceptionParams,
+    timer: StageTimer,
+    diameter: float | None = None,
+) -> PerceptionResult:
+    """A result without nodes for a scan with no usable rebar."""
+    none = np.zeros(count, dtype=bool)
+    return PerceptionResult(
+        nodes=[],
+        cluster_labels=np.full(count, -1, dtype=np.int64),
+        surface_mask=none,
+        rebar_mask=none.copy(),
+        filter_mask=none.copy(),
+        node_labels=np.full(count, -1, dtype=np.int64),
+        global_frame=np.eye(4),
+        timings_ms=timer.finish(),
+        t_prev_source="given" if t_prev is not None else FALLBACK_SOURCE,
+        bar_diameter_m=params.bar_diameter_m or params.default_bar_diameter_m,
+    )

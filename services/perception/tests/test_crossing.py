@@ -1,0 +1,76 @@
+"""Two-bar fits at a node: circle fits, the axes' common perpendicular, the false-node checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rebartie.perception import PerceptionParams
+from rebartie.perception.crossing import fit_crossing
+from rebartie.perception.geometry import common_perpendicular, fit_circle
+from rebartie.perception.nodes import check_fit
+
+
+def test_fit_circle_recovers_a_noisy_half_circle():
+    rng = np.random.default_rng(0)
+    angle = rng.uniform(np.pi, 2 * np.pi, 400)  # the lower half: center above the points
+    points = np.column_stack([0.01 * np.cos(angle), 0.02 + 0.01 * np.sin(angle)])
+    points += 0.0003 * rng.standard_normal(points.shape)
+    center, radius, rms, inliers = fit_circle(points, 0.008, side=np.array([0.0, 1.0]))
+    np.testing.assert_allclose(center, [0.0, 0.02], atol=3e-4)
+    assert abs(radius - 0.01) < 3e-4 and rms < 5e-4 and inliers > 0.9
+
+
+def test_fit_circle_sets_outliers_aside():
+    rng = np.random.default_rng(1)
+    angle = rng.uniform(np.pi, 2 * np.pi, 300)
+    arc = np.column_stack([0.01 * np.cos(angle), 0.01 * np.sin(angle)])
+    outliers = rng.uniform(-0.03, 0.03, (40, 2))
+    center, radius, _, inliers = fit_circle(np.vstack([arc, outliers]), 0.01, np.array([0, 1.0]))
+    np.testing.assert_allclose(center, [0.0, 0.0], atol=5e-4)
+    assert abs(radius - 0.01) < 5e-4 and inliers < 0.95
+
+
+def test_common_perpendicular_of_two_skew_lines():
+    middle, gap = common_perpendicular(
+        np.array([0.0, 0.0, 0.0]),
+        np.array([1.0, 0, 0]),
+        np.array([0.0, 0.02, 5.0]),
+        np.array([0, 0, 1.0]),
+    )
+    np.testing.assert_allclose(middle, [0.0, 0.01, 0.0], atol=1e-12)
+    assert gap == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize(("noise", "tolerance"), [(0.0, 0.0005), (0.001, 0.002)])
+def test_crossing_fit_finds_the_contact_point(make_grid, noise, tolerance):
+    scene = make_grid(rows=1, columns=1, diameter=0.02, noise=noise, seed=4)
+    guess = scene.centers[0] + np.array([0.006, -0.01, -0.004])  # off, as filter means are
+    fit = fit_crossing(scene.points, guess, 0.02, away=np.array([0, 1.0, 0]), noise_m=noise)
+    assert np.linalg.norm(fit.center - scene.centers[0]) < tolerance
+    for bar in fit.bars:
+        assert abs(bar.radius - 0.01) < 2 * tolerance
+    assert fit.arms == 4 and fit.explained > 0.95
+    assert check_fit(fit, guess, 0.02, noise, PerceptionParams()) == ("", ())
+
+
+def test_crossing_fit_orients_itself_by_the_bars_curvature(make_grid):
+    scene = make_grid(rows=1, columns=1, diameter=0.016, seed=5)
+    fit = fit_crossing(scene.points, scene.centers[0], 0.016)
+    assert fit.normal @ [0.0, 1.0, 0.0] > 0.99  # away from the camera at the origin
+
+
+def test_a_flat_patch_is_not_a_crossing(make_plane):
+    points = make_plane((0, 1, 0), (0, 1.0, 0), 0.15, np.random.default_rng(6))
+    fit = fit_crossing(points, np.array([0, 1.0, 0]), 0.016, away=np.array([0, 1.0, 0]))
+    reason, _ = check_fit(fit, np.array([0, 1.0, 0]), 0.016, 0.0, PerceptionParams())
+    assert reason
+
+
+def test_a_bar_end_on_a_bar_is_not_a_crossing(make_bar):
+    rng = np.random.default_rng(7)
+    through = make_bar((-0.1, 1.0, 0.0), (0.1, 1.0, 0.0), 0.008, rng, 3e5)
+    ending = make_bar((0.0, 1.016, 0.0), (0.0, 1.016, 0.1), 0.008, rng, 3e5)  # a T: 3 arms
+    center = np.array([0.0, 1.008, 0.0])
+    fit = fit_crossing(np.vstack([through, ending]), center, 0.016, np.array([0, 1.0, 0]))
+    assert check_fit(fit, center, 0.016, 0.0, PerceptionParams())[0] == "too few bar arms"

@@ -1,0 +1,42 @@
+"""Clearance of the tying gun placed at a pose: does it cut through the scene? (NumPy)"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rebartie.shared import se3
+from rebartie.shared.gun import gun_points
+
+GUN_SPACING_M = 0.002
+ROBUST_RANK = 3  # a gun point needs 3 scene points this close: stray returns do not collide
+CLEARANCE_CAP_M = 0.05  # farther clearances are reported as this
+
+
+class GunClearance:
+    """Distances from a scene to the tying gun (sampled once at `GUN_SPACING_M`).
+
+    The gun's jaws keep about 10 mm of air around a crossing they tie, so a correct pose
+    sees no scene point within a few millimetres of the gun. The clearance is the smallest
+    distance from a gun point to its `ROBUST_RANK`-th nearest scene point (capped at
+    `CLEARANCE_CAP_M`); the gun `collides` when that is under `min_clearance_m`.
+    """
+
+    def __init__(self, min_clearance_m: float = 0.002) -> None:
+        self.gun = gun_points(GUN_SPACING_M)
+        self.min_clearance_m = min_clearance_m
+
+    def clearance_m(self, scene: cKDTree, poses: np.ndarray) -> np.ndarray:
+        """Robust clearance (m) `(K,)` of a scene (k-d tree of its points) at poses `(K, 4, 4)`."""
+        if scene.n < ROBUST_RANK:
+            return np.full(len(poses), CLEARANCE_CAP_M)
+        out = np.empty(len(poses))
+        for i, pose in enumerate(poses):
+            placed = se3.transform_points(pose, self.gun)
+            distances, _ = scene.query(placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M)
+            out[i] = distances[:, -1].min()
+        return np.minimum(out, CLEARANCE_CAP_M)
+
+    def collides(self, clearance_m: np.ndarray) -> np.ndarray:
+        """Whether each clearance `(K,)` is too small: the gun would cut through points."""
+        return np.asarray(clearance_m) < self.min_clearance_m

@@ -1,0 +1,51 @@
+"""`rebartie train`: the pose sampler's training subcommand (`rebartie plan` is the sequencer's)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from rebartie.pose_sampler.configuration import MODEL_NAMES, default_config
+
+
+def register_train(subparsers: argparse._SubParsersAction) -> None:
+    """Add `rebartie train`: train a pose-sampler model on a simulator suite."""
+    parser = subparsers.add_parser(
+        "train",
+        help="train a pose-sampler model (Diffusion-EDF) on simulated demonstrations",
+        description="Train the node or pre-detection model by denoising score matching on "
+        "SE(3) and write a checkpoint folder (model.safetensors, config.json, "
+        "train_log.jsonl).",
+    )
+    parser.add_argument("--model", choices=MODEL_NAMES, required=True)
+    parser.add_argument(
+        "--suite", help="simulator suite (default: train-2 node, train-1 predetect)"
+    )
+    parser.add_argument("--demos", type=int, help="number of demonstrations (default 10)")
+    parser.add_argument("--steps", type=int, help="optimiser steps (default: the model's config)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, help="checkpoint folder (default checkpoints/MODEL)")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Train as asked and print one JSON line with the checkpoint folder and timings."""
+    from rebartie.pose_sampler.training import suite_demonstrations, train
+
+    config = default_config(args.model)
+    changes = {"seed": args.seed}
+    for key in ("suite", "demos", "steps"):
+        if getattr(args, key) is not None:
+            changes[key] = getattr(args, key)
+    config.train = dataclasses.replace(config.train, **changes)
+    out = args.out or Path("checkpoints") / args.model
+    demos = suite_demonstrations(
+        config.train.suite, config.train.demos, rebar_only=config.data.crop_radius_m is not None
+    )
+    _, records = train(config, demos, out, device=args.device, progress=not args.quiet)
+    print(json.dumps({"checkpoint": str(out), **records[-1]}))
+    return 0

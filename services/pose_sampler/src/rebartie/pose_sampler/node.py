@@ -1,0 +1,130 @@
+"""The pose sampler on the bus: serves `rebartie/pose_sampler/sample`.
+
+SampleRequest in, SampleReply out.
+`rebartie pose-sampler` runs it as its own process; settings come from `REBARTIE_*`
+(`REBARTIE_DEVICE=cuda` for a GPU). Both models load once, at start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydantic import Field
+
+from rebartie.shared.codec import decode, encode
+from rebartie.shared.schemas import Pose, SampledPose, SampleReply, SampleRequest
+from rebartie.shared.service import UNKNOWN_JOB, ServiceRefusal, ServiceSettings, serve
+
+if TYPE_CHECKING:  # torch loads with the sampler, not with the `rebartie` command
+    from rebartie.pose_sampler.sampler import PoseEstimate, PoseSampler
+
+SERVICE = "pose_sampler"
+KEY = "rebartie/pose_sampler/sample"
+MODELS = ("predetect", "node")
+
+log = logging.getLogger(__name__)
+
+
+class PoseSamplerSettings(ServiceSettings):
+    """The service's settings: the bus, and where the models run."""
+
+    device: str = Field("cpu", description="torch device: cpu, cuda, cuda:1, ...")
+
+
+class SampleService:
+    """Answers sample requests; each model is loaded once, on first use or by `load`.
+
+    `checkpoints` maps a model name to a checkpoint folder (default: the committed one).
+    One batch runs at a time: a batch already uses every core.
+    """
+
+    def __init__(self, device: str = "cpu", checkpoints: dict[str, str] | None = None) -> None:
+        self.device = device
+        self.checkpoints = dict(checkpoints or {})
+        self._samplers: dict[str, PoseSampler] = {}
+        self._lock = threading.Lock()
+
+    def load(self, models: tuple[str, ...] = MODELS) -> None:
+        """Load `models` now rather than at their first request; a model without a
+        checkpoint is left out (its requests are refused as `model_unavailable`)."""
+        for model in models:
+            try:
+                self.sampler(model)
+            except ServiceRefusal as refusal:
+                log.warning("%s", refusal)
+
+    def sampler(self, model: str, job_id: str = UNKNOWN_JOB) -> PoseSampler:
+        """The loaded sampler of `model`; ServiceRefusal if it has no checkpoint."""
+        from rebartie.pose_sampler.checkpoint import CheckpointError
+        from rebartie.pose_sampler.sampler import load_sampler
+
+        with self._lock:
+            if model not in self._samplers:
+                try:
+                    checkpoint = self.checkpoints.get(model)
+                    self._samplers[model] = load_sampler(model, self.device, checkpoint)
+                except CheckpointError as error:
+                    message = f"no usable {model} model: {error}"
+                    raise ServiceRefusal("model_unavailable", message, job_id) from None
+            return self._samplers[model]
+
+    def answer(self, payload: bytes) -> bytes:
+        """The bus handler: decode a SampleRequest, respond, encode the reply."""
+        return encode(self.respond(decode(payload, SampleRequest)))
+
+    def respond(self, request: SampleRequest) -> SampleReply:
+        """Sample a tying pose for every cloud of the request."""
+        start = time.perf_counter()
+        clouds = [np.array(cloud) for cloud in request.clouds]
+        scenes = None
+        if request.clearance_cloud is not None:
+            scenes = [np.array(request.clearance_cloud)] * len(clouds)
+        sampler = self.sampler(request.model, request.job_id)
+        with self._lock:
+            estimates = sampler.sample(
+                clouds, n_samples=request.n_samples, seed=request.seed or 0, scenes=scenes
+            )
+        return SampleReply(
+            job_id=request.job_id,
+            model=request.model,
+            poses=[sampled_pose(estimate) for estimate in estimates],
+            timings_ms={"sample": (time.perf_counter() - start) * 1e3},
+        )
+
+
+def sampled_pose(estimate: PoseEstimate) -> SampledPose:
+    """The bus message of one pose estimate."""
+    clearance = float(estimate.clearance_m)
+    return SampledPose(
+        pose=Pose.from_matrix(estimate.pose),
+        samples=estimate.samples,
+        scores=estimate.scores,
+        confidence=float(np.clip(estimate.confidence, 0.0, 1.0)),
+        clearance_m=clearance if np.isfinite(clearance) else None,  # inf: nothing near
+        collides=bool(estimate.collides),
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """`rebartie pose-sampler`: serve the pose sampler on the bus until Ctrl-C or SIGTERM."""
+    parser = subparsers.add_parser(
+        "pose-sampler",
+        help="run the pose sampler service on the Zenoh bus",
+        description="Serve rebartie/pose_sampler/sample on the bus (settings: REBARTIE_* env).",
+    )
+    parser.add_argument("--device", help="torch device (default: REBARTIE_DEVICE or cpu)")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    settings = PoseSamplerSettings(**({"device": args.device} if args.device else {}))
+    service = SampleService(settings.device)
+    service.load()
+    serve(settings, SERVICE, KEY, service.answer)
+    return 0

@@ -1,0 +1,148 @@
+"""The pose report: `reports/poses.md` and its Fig. 9 plot `reports/poses_fig9.png`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from rebartie.pose_sampler.checkpoint import CheckpointError, committed_checkpoint, read_config
+from rebartie.pose_sampler.evaluation import (
+    METHODS,
+    PAPER_ER,
+    PAPER_PEAK_RS,
+    THRESHOLDS,
+    SuiteResult,
+    method_summary,
+)
+
+FIGURE = "poses_fig9.png"
+COLORS = {"model": "tab:blue", "perception frame": "tab:orange", "PCA frame": "tab:gray"}
+
+
+def plot_fig9(results: list[SuiteResult], path: Path) -> None:
+    """R_s (top) and E_r over successes (bottom) against T_g, one column per suite."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(results), figsize=(4.2 * len(results), 6.4), squeeze=False)
+    for column, result in enumerate(results):
+        top, bottom = axes[0, column], axes[1, column]
+        for method in METHODS:
+            if method in result.scores:
+                summary = method_summary(result.scores[method])
+                top.plot(THRESHOLDS, summary["rs"], "o-", color=COLORS[method], label=method)
+                bottom.plot(THRESHOLDS, summary["er_success"], "o-", color=COLORS[method])
+        if result.suite in PAPER_PEAK_RS:
+            top.plot([1.0], [PAPER_PEAK_RS[result.suite]], "r*", ms=12, label="paper (T_g = 1)")
+        bottom.axhline(PAPER_ER, color="r", ls="--", label="paper E_r ~ 0.6")
+        top.set(title=result.suite, ylim=(0, 102), ylabel="R_s (%)")
+        bottom.set(xlabel="T_g", ylabel="E_r over successes", ylim=(0, 1.0))
+        top.grid(alpha=0.3)
+        bottom.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="lower right")
+    axes[1, 0].legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _summary_rows(results: list[SuiteResult]) -> list[str]:
+    """Markdown rows: suite, method, R_s at T_g = 1, E_r, errors, paper's R_s."""
+    rows = [
+        "| suite | poses from | R_s at T_g=1 | E_r | position median / p90 (mm) "
+        "| angle median / p90 (deg) | poses / nodes | paper R_s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for result in results:
+        for method in METHODS:
+            if method not in result.scores:
+                continue
+            s = method_summary(result.scores[method])
+            paper = f"{PAPER_PEAK_RS[result.suite]:.2f}%" if result.suite in PAPER_PEAK_RS else "-"
+            rows.append(
+                f"| {result.suite} | {method} | {s['rs'][-1]:.1f}% | {s['er']:.3f} "
+                f"| {s['position_median_mm']:.2f} / {s['position_p90_mm']:.2f} "
+                f"| {s['angle_median_deg']:.2f} / {s['angle_p90_deg']:.2f} "
+                f"| {s['poses']} / {s['nodes']} | {paper if method == 'model' else ''} |"
+            )
+    return rows
+
+
+def _threshold_rows(results: list[SuiteResult]) -> list[str]:
+    """Markdown rows of the model's R_s (%) at every T_g, one row per suite."""
+    header = "| suite | " + " | ".join(f"{t:.1f}" for t in THRESHOLDS) + " |"
+    rows = [header, "| --- |" + " --- |" * len(THRESHOLDS)]
+    for result in results:
+        rs = method_summary(result.scores["model"])["rs"]
+        rows.append(f"| {result.suite} | " + " | ".join(f"{v:.1f}" for v in rs) + " |")
+    return rows
+
+
+def _context_rows(results: list[SuiteResult], args: argparse.Namespace) -> list[str]:
+    """Lines on the run: crops, detection recall, time per node, training of the models."""
+    lines = []
+    for result in results:
+        seconds = np.mean(result.node_seconds) if result.node_seconds else float("nan")
+        line = f"- {result.suite}: {args.count} scenes, {seconds:.2f} s per node (batched, CPU)"
+        if result.detection:
+            recall = np.mean([m.recall for m in result.detection])
+            line += f", perception found {100 * recall:.1f}% of the nodes within 1 cm"
+        lines.append(line)
+    for name in ("node", "predetect"):
+        try:
+            config, summary = read_config(committed_checkpoint(name))
+        except CheckpointError:
+            lines.append(f"- `{name}` model: no committed checkpoint yet")
+            continue
+        lines.append(
+            f"- `{name}` model: trained on {config.train.suite}, {summary.get('demos')} "
+            f"demonstrations, {config.train.steps} steps, "
+            f"{summary.get('train_seconds', float('nan')) / 60:.1f} min on this machine's CPU"
+        )
+    return lines
+
+
+def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) -> None:
+    """Write the markdown report and the Fig. 9 plot into `args.out`."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot_fig9(results, out / FIGURE)
+    crops = (
+        "perception's crops (the whole pipeline: predetect, perceive, node model)"
+        if args.crops == "perception"
+        else f"ball crops around the true centers jittered by {args.jitter_mm:g} mm"
+    )
+    command = (
+        f"rebartie eval poses --suite {args.suite} --count {args.count} --crops {args.crops}"
+        f" --seed {args.seed}"
+    )
+    lines = [
+        "# Pose accuracy: the paper's Fig. 9",
+        "",
+        f"Regenerate with `{command}`. Node model on {crops}; "
+        f"{planner.node.config.sampling.n_samples if args.samples is None else args.samples} "
+        "Langevin samples per node. D_g = ||p1 - p2||^2 (cm^2) + 0.1 theta (rad); "
+        "errors minimised over the quarter turns about the approach axis. "
+        "Baselines: perception's node frame and the crop's PCA frame used as the pose.",
+        "",
+        *_summary_rows(results),
+        "",
+        "R_s (%) of the model against T_g:",
+        "",
+        *_threshold_rows(results),
+        "",
+        f"![Fig. 9]({FIGURE})",
+        "",
+        "E_r in the table is the mean D_g over all evaluated poses; the plot's lower row "
+        "is the mean D_g over the poses that succeed at each T_g (the paper's E_r curve "
+        "is read as that: it stays under T_g by construction). Missed nodes count as "
+        "failures in R_s.",
+        "",
+        *_context_rows(results, args),
+        "",
+    ]
+    (out / "poses.md").write_text("\n".join(lines))

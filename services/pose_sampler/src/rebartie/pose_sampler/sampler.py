@@ -1,0 +1,203 @@
+"""The inference API: a batch of clouds in, one ranked tying pose per cloud out.
+
+`load_sampler("node")` loads the committed checkpoint; `PoseSampler.sample(crops)` runs
+annealed Langevin dynamics for `n_samples` seeds per cloud in one batch, ranks the
+samples by agreement, skips those whose gun would cut through the scene, and returns
+a `PoseEstimate` per cloud. All poses are `(4, 4)` float64 in the clouds' frame, metres.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from rebartie.pose_sampler.checkpoint import committed_checkpoint, load_checkpoint
+from rebartie.pose_sampler.clearance import GunClearance
+from rebartie.pose_sampler.configuration import SamplerModelConfig
+from rebartie.pose_sampler.graph import pad_clouds
+from rebartie.pose_sampler.langevin import annealed_langevin, random_rotations
+from rebartie.pose_sampler.preprocess import checked_cloud, model_input
+from rebartie.pose_sampler.ranking import agreeing_fraction, agreement_scores, consensus_pose
+from rebartie.pose_sampler.score_model import ScoreModel
+from rebartie.shared import se3
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The chosen tying pose of one cloud and the evidence for it.
+
+    `pose (4, 4)`; `samples (K, 4, 4)` every Langevin sample; `scores (K,)` their agreement
+    (soft count of agreeing samples); `confidence` the fraction of samples that agree with
+    the chosen one; `clearance_m` of the gun at the chosen pose; `collides` when every
+    sample's gun cuts through the scene (the best one is returned anyway, flagged).
+    """
+
+    pose: np.ndarray
+    samples: np.ndarray
+    scores: np.ndarray
+    confidence: float
+    clearance_m: float
+    collides: bool
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: the pose as position and xyzw quaternion, and the checks."""
+        position, quat = se3.matrix_to_pose(self.pose)
+        return {
+            "pose": {"position": position.tolist(), "quat_xyzw": quat.tolist()},
+            "confidence": round(self.confidence, 4),
+            "clearance_m": round(self.clearance_m, 5),
+            "collides": self.collides,
+        }
+
+
+@dataclass
+class _Inputs:
+    """Model inputs: one local cloud (model units) per view of each cloud, cloud-major, and
+    the motions `(B*V, 4, 4)` (metres) that took each cloud into its view's frame."""
+
+    clouds: list[np.ndarray]
+    motions: np.ndarray
+    views: int
+
+
+class PoseSampler:
+    """Samples tying poses with a trained score model (see `sample`)."""
+
+    def __init__(
+        self, model: ScoreModel, config: SamplerModelConfig, device: str | torch.device = "cpu"
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.config = config
+        self.dtype = next(model.parameters()).dtype
+        self.clearance = GunClearance()
+
+    @property
+    def name(self) -> str:
+        """The model's name (`node` or `predetect`)."""
+        return self.config.name
+
+    def sample(
+        self,
+        clouds: list[np.ndarray],
+        n_samples: int | None = None,
+        seed: int = 0,
+        scenes: list[np.ndarray] | None = None,
+    ) -> list[PoseEstimate]:
+        """One `PoseEstimate` per cloud `(N_i, 3)` (metres); deterministic for a seed.
+
+        `scenes[i]` `(M_i, 3)` are the points the gun must clear at cloud i's pose (default:
+        the cloud itself); pass the whole scan to check the gun against everything.
+        """
+        if not clouds:
+            return []
+        clouds = [checked_cloud(c, f"cloud {i}") for i, c in enumerate(clouds)]
+        sampling = self.config.sampling
+        if n_samples is not None:
+            sampling = dataclasses.replace(sampling, n_samples=n_samples)
+        samples = self._langevin(clouds, sampling, seed)
+        trees = scene_trees(clouds if scenes is None else scenes)
+        return [self._estimate(k, tree, sampling) for k, tree in zip(samples, trees, strict=True)]
+
+    def _inputs(self, clouds: list[np.ndarray], views: int, seed: int) -> _Inputs:
+        """Each cloud seen from `views` random rotations about its mean, downsampled.
+
+        The model is equivariant but the voxel grid is not: samples drawn on differently
+        turned copies see different voxel artefacts, which the consensus then averages.
+        """
+        unit, rng = self.config.model.length_unit_m, np.random.default_rng(seed)
+        local, motions = [], []
+        for cloud in clouds:
+            mean = cloud.mean(0)
+            for view in range(views):
+                rotation = np.eye(3) if view == 0 else se3.random_rotation(rng)
+                motion = se3.make_transform(rotation, -rotation @ mean)
+                prepared = model_input(se3.transform_points(motion, cloud), self.config.data)
+                centre = prepared.mean(0)  # keeps float32 coordinates small
+                motions.append(se3.make_transform(np.eye(3), -centre) @ motion)
+                local.append((prepared - centre) / unit)
+        return _Inputs(local, np.stack(motions), views)
+
+    def _seeds(self, inputs: _Inputs, count: int, generator: torch.Generator) -> torch.Tensor:
+        """Seed poses `(B, K, 4, 4)` (model units): uniform rotations, positions per config."""
+        shape = (len(inputs.clouds), count)
+        seeds = torch.eye(4, dtype=torch.float64).repeat(*shape, 1, 1)
+        seeds[..., :3, :3] = random_rotations(shape, generator)
+        unit = self.config.model.length_unit_m
+        if self.config.sampling.seed_region == "box":
+            low = torch.tensor(np.stack([c.min(0) for c in inputs.clouds]))[:, None]
+            high = torch.tensor(np.stack([c.max(0) for c in inputs.clouds]))[:, None]
+            uniform = torch.rand(*shape, 3, generator=generator, dtype=torch.float64)
+            seeds[..., :3, 3] = low + uniform * (high - low)
+        else:
+            spread = self.config.diffusion.linear_scale_m / unit
+            normal = torch.randn(*shape, 3, generator=generator, dtype=torch.float64)
+            seeds[..., :3, 3] = spread * normal
+        return seeds
+
+    @torch.no_grad()
+    def _langevin(self, clouds: list[np.ndarray], sampling, seed: int) -> list[np.ndarray]:
+        """Langevin samples `[(K, 4, 4)]` per cloud, in the clouds' frame (metres)."""
+        views = max(1, min(sampling.views, sampling.n_samples))
+        per_view = -(-sampling.n_samples // views)
+        inputs = self._inputs(clouds, views, seed)
+        generator = torch.Generator().manual_seed(seed)
+        scene = self.model.encode(pad_clouds(inputs.clouds, self.dtype, self.device))
+
+        def score(poses: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.model(scene, poses.to(self.dtype), t.to(self.dtype))
+
+        seeds = self._seeds(inputs, per_view, generator).to(self.device)
+        unit = self.config.model.length_unit_m
+        poses, _ = annealed_langevin(score, seeds, self.config.diffusion, sampling, generator, unit)
+        poses = poses.cpu().numpy()
+        poses[..., :3, 3] *= unit
+        poses = se3.invert(inputs.motions)[:, None] @ poses  # back to each cloud's frame
+        poses = poses.reshape(len(clouds), views * per_view, 4, 4)[:, : sampling.n_samples]
+        return list(poses)
+
+    def _estimate(self, samples: np.ndarray, scene: cKDTree, sampling) -> PoseEstimate:
+        """Rank one cloud's samples; return the best consensus pose whose gun clears the scene."""
+        agreement = (sampling.symmetry_order, sampling.agree_m, sampling.agree_rad)
+        scores = agreement_scores(samples, *agreement)
+        chosen = None
+        for index in np.argsort(-scores, kind="stable"):  # usually the first one clears
+            pose = consensus_pose(samples, index, *agreement)
+            clearance = float(self.clearance.clearance_m(scene, pose[None])[0])
+            if chosen is None:
+                chosen = (index, pose, clearance)  # kept, flagged, if no candidate clears
+            if not self.clearance.collides(clearance):
+                chosen = (index, pose, clearance)
+                break
+        index, pose, clearance = chosen
+        return PoseEstimate(
+            pose=pose,
+            samples=samples,
+            scores=scores,
+            confidence=agreeing_fraction(samples, index, *agreement),
+            clearance_m=clearance,
+            collides=bool(self.clearance.collides(clearance)),
+        )
+
+
+def scene_trees(scenes: list[np.ndarray]) -> list[cKDTree]:
+    """A k-d tree per scene `(M_i, 3)`, built once for scenes passed several times."""
+    built: dict[int, cKDTree] = {}
+    for i, points in enumerate(scenes):
+        if id(points) not in built:
+            built[id(points)] = cKDTree(checked_cloud(points, f"scene {i}"))
+    return [built[id(points)] for points in scenes]
+
+
+def load_sampler(
+    model: str = "node", device: str = "cpu", checkpoint: str | Path | None = None
+) -> PoseSampler:
+    """A `PoseSampler` for the committed checkpoint of `model`, or the one in `checkpoint`."""
+    folder = committed_checkpoint(model) if checkpoint is None else Path(checkpoint)
+    score_model, config = load_checkpoint(folder, device)
+    return PoseSampler(score_model, config, device)

@@ -1,0 +1,46 @@
+"""The Fig. 9 evaluation's pieces: PCA baseline frame, summaries, the written report."""
+
+import argparse
+
+import numpy as np
+import pytest
+
+from rebartie.pose_sampler.evaluation import SuiteResult, method_summary, pca_frame
+from rebartie.pose_sampler.report import write_report
+from rebartie.shared import metrics
+
+
+def test_pca_frame_takes_the_flat_direction_away_from_the_camera():
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(-0.05, 0.05, (500, 2)), rng.normal(0, 1e-4, 500)] + [0, 0, 1.0]
+    frame = pca_frame(plane, camera=np.zeros(3))
+    np.testing.assert_allclose(frame[:3, 2], [0, 0, 1], atol=1e-3)
+    np.testing.assert_allclose(frame[:3, :3].T @ frame[:3, :3], np.eye(3), atol=1e-12)
+    assert np.linalg.det(frame[:3, :3]) == pytest.approx(1.0)
+
+
+def scores(position_mm, angle_deg, n_nodes=None):
+    position_mm, angle_deg = np.asarray(position_mm, float), np.asarray(angle_deg, float)
+    distance = (position_mm / 10) ** 2 + 0.1 * np.radians(angle_deg)
+    return metrics.PoseScores(distance, position_mm, angle_deg, n_nodes or len(distance))
+
+
+def test_summary_counts_missed_nodes_as_failures():
+    summary = method_summary([scores([1.0, 2.0], [1.0, 1.0], n_nodes=4), scores([20.0], [0.0])])
+    assert summary["rs"][-1] == pytest.approx(100 * (2 / 4 + 0) / 2)
+    assert summary["nodes"] == 5 and summary["poses"] == 3
+    assert summary["position_median_mm"] == pytest.approx(2.0)
+
+
+def test_report_and_figure_are_written(tmp_path):
+    result = SuiteResult("test-2")
+    result.add("model", scores([1.0, 1.5], [1.0, 2.0]))
+    result.add("PCA frame", scores([1.0, 1.5], [20.0, 30.0]))
+    result.node_seconds.append(0.2)
+    args = argparse.Namespace(suite="test-2", count=1, crops="truth", jitter_mm=3.0,
+                              seed=0, samples=4, out=tmp_path)  # fmt: skip
+    planner = argparse.Namespace(node=argparse.Namespace(config=None))
+    write_report([result], args, planner)
+    text = (tmp_path / "poses.md").read_text()
+    assert "| test-2 | model | 100.0% |" in text and "74.50%" in text
+    assert (tmp_path / "poses_fig9.png").stat().st_size > 10_000

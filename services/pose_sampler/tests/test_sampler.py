@@ -1,0 +1,73 @@
+"""The committed node checkpoint on crops of simulated scenes: accuracy and rigid motions.
+
+Tolerances: the acceptance targets are medians of 2 mm and 2 degrees over many nodes (see
+reports/poses.md); three nodes with 4 samples each are checked here against medians of
+3 mm and 3 degrees, and a moved crop against the moved pose within 3 mm and 3 degrees.
+"""
+
+import numpy as np
+import pytest
+
+from rebartie.pose_sampler import PoseEstimate, load_sampler
+from rebartie.pose_sampler.preprocess import CloudError
+from rebartie.shared import NODE_CROP_RADIUS_M, metrics, se3
+from rebartie.shared.scene import LABEL_REBAR, generate_scene
+from rebartie.shared.scene.suites import suite_specs
+
+
+@pytest.fixture(scope="module")
+def sampler():
+    return load_sampler("node")
+
+
+@pytest.fixture(scope="module")
+def scene_crops():
+    scene = generate_scene(suite_specs("test-5", 1)[0])
+    rebar = scene.points[scene.labels == LABEL_REBAR]
+    rng = np.random.default_rng(0)
+    crops, truth = [], []
+    for node in scene.nodes[:3]:
+        center = node.center + rng.normal(0, 0.003, 3)  # perception's centers are a few mm off
+        crops.append(rebar[np.linalg.norm(rebar - center, axis=1) <= NODE_CROP_RADIUS_M])
+        truth.append(node.pose)
+    return crops, np.stack(truth), scene.points
+
+
+def test_poses_on_crops_of_a_multi_node_scene_are_accurate(sampler, scene_crops):
+    crops, truth, points = scene_crops
+    estimates = sampler.sample(crops, n_samples=4, seed=0, scenes=[points] * len(crops))
+    assert all(isinstance(e, PoseEstimate) for e in estimates)
+    scores = metrics.score_poses(np.stack([e.pose for e in estimates]), truth)
+    assert np.median(scores.position_mm) <= 3.0
+    assert np.median(scores.angle_deg) <= 3.0
+    assert all(0 < e.confidence <= 1 and not e.collides for e in estimates)
+
+
+def test_a_rigidly_moved_crop_gives_the_moved_pose(sampler, scene_crops):
+    crops = scene_crops[0]
+    rng = np.random.default_rng(4)
+    motion = se3.random_transform(rng, translation_scale=0.5)
+    crop = crops[0]
+    moved_crop = se3.transform_points(motion, crop)
+    before, after = (e.pose for e in sampler.sample([crop, moved_crop], n_samples=4, seed=0))
+    # voxel grids do not turn with the crop, so this holds to the model's accuracy only
+    moved = motion @ before
+    assert metrics.position_error_m(after, moved) <= 0.003
+    assert np.degrees(metrics.rotation_error(after, moved)) <= 3.0
+
+
+def test_pose_estimate_serialises_as_the_wire_pose(sampler, scene_crops):
+    estimate = sampler.sample(scene_crops[0][:1], n_samples=2, seed=1)[0]  # two views
+    data = estimate.to_dict()
+    assert set(data) == {"pose", "confidence", "clearance_m", "collides"}
+    assert len(data["pose"]["position"]) == 3 and len(data["pose"]["quat_xyzw"]) == 4
+    assert data["pose"]["quat_xyzw"][3] >= 0
+    assert estimate.samples.shape == (2, 4, 4) and estimate.scores.shape == (2,)
+
+
+def test_bad_clouds_are_refused(sampler):
+    with pytest.raises(CloudError, match="cloud 0"):
+        sampler.sample([np.zeros((5, 2))])
+    with pytest.raises(CloudError, match="no finite points"):
+        sampler.sample([np.full((4, 3), np.nan)])
+    assert sampler.sample([]) == []

@@ -1,0 +1,300 @@
+"""The job API (DESIGN.md): one short function per endpoint, schemas `JobCreate`,
+`JobPublic`, `JobsPublic`, dependencies as `Annotated` aliases.
+
+Errors are JSON `{"detail": ...}` with a 4xx status: 404 unknown job, 409 a conflicting
+state or idempotency key, 413 too large an upload, 422 a bad scan, params or id, 503 a full
+queue or services that are not ready.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from datetime import UTC, datetime
+from typing import Annotated
+
+from fastapi import (
+    APIRouter,
+    Depends,
+    File,
+    Form,
+    Header,
+    HTTPException,
+    Path,
+    Query,
+    Request,
+    Response,
+    UploadFile,
+)
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel, ValidationError
+
+from rebartie.sequencer.jobs import (
+    JOB_ID_PATTERN,
+    JobError,
+    JobParams,
+    JobResult,
+    JobStatus,
+    JobTimings,
+)
+from rebartie.sequencer.runtime import QueueFullError, Runtime
+from rebartie.sequencer.store import IdempotencyConflictError, Job
+from rebartie.shared.errors import ScanError
+
+router = APIRouter()
+
+
+# ----------------------------------------------------------------------------- schemas
+
+
+class JobCreate(JobParams):
+    """The optional `params` form field of `POST /jobs`, as JSON (every field optional)."""
+
+
+class ScanInfo(BaseModel):
+    """The uploaded scan: its file name and how many points it holds."""
+
+    name: str
+    points: int
+
+
+class JobLinks(BaseModel):
+    """Where to follow a job."""
+
+    self: str
+    events: str
+    recording: str
+    cancel: str
+
+
+class JobPublic(BaseModel):
+    """A job as the API shows it."""
+
+    id: str
+    status: JobStatus
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    attempts: int
+    cancel_requested: bool
+    scan: ScanInfo
+    params: JobParams
+    timings: JobTimings
+    result: JobResult | None
+    error: JobError | None
+    links: JobLinks
+
+    @classmethod
+    def of(cls, job: Job) -> JobPublic:
+        """The public view of a stored job."""
+        base = f"/jobs/{job.id}"
+        return cls(
+            id=job.id,
+            status=job.status,
+            created_at=_time(job.created_at),
+            started_at=_time(job.started_at),
+            finished_at=_time(job.finished_at),
+            attempts=job.attempts,
+            cancel_requested=job.cancel_requested,
+            scan=ScanInfo(name=job.scan_name, points=job.scan_points),
+            params=job.params,
+            timings=job.timings,
+            result=job.result,
+            error=job.error,
+            links=JobLinks(
+                self=base,
+                events=f"{base}/events",
+                recording=f"{base}/recording",
+                cancel=f"{base}/cancel",
+            ),
+        )
+
+
+def _time(stamp: float | None) -> datetime | None:
+    """A Unix time as an aware UTC datetime."""
+    return None if stamp is None else datetime.fromtimestamp(stamp, UTC)
+
+
+class JobsPublic(BaseModel):
+    """A page of jobs, newest first, and how many match in all."""
+
+    data: list[JobPublic]
+    count: int
+    limit: int
+    offset: int
+
+
+class Health(BaseModel):
+    """The process answers."""
+
+    status: str = "ok"
+
+
+class Readiness(BaseModel):
+    """Whether every service the jobs need has a live instance on the bus."""
+
+    ready: bool
+    services: dict[str, list[str]]
+    missing: list[str]
+
+
+# ----------------------------------------------------------------------------- dependencies
+
+
+def get_runtime(request: Request) -> Runtime:
+    """The runtime the app was started with."""
+    return request.app.state.runtime
+
+
+RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
+JobId = Annotated[str, Path(pattern=JOB_ID_PATTERN, description="32 lower-case hex digits")]
+
+
+def get_job(job_id: JobId, runtime: RuntimeDep) -> Job:
+    """The job of the path, or 404."""
+    job = runtime.store.get(job_id)
+    if job is None:
+        raise HTTPException(404, f"no job {job_id}")
+    return job
+
+
+JobDep = Annotated[Job, Depends(get_job)]
+
+
+# ----------------------------------------------------------------------------- endpoints
+
+
+@router.post("/jobs", status_code=202, response_model=JobPublic, tags=["jobs"])
+def create_job(
+    scan: Annotated[UploadFile, File(description="the scan: .ply, .pcd, .xyz or .npz")],
+    runtime: RuntimeDep,
+    response: Response,
+    params: Annotated[str | None, Form(description="JobCreate as JSON")] = None,
+    idempotency_key: Annotated[str | None, Header(min_length=1, max_length=255)] = None,
+) -> JobPublic:
+    """Queue a job for an uploaded scan; 202 with the job and its `Location`."""
+    job_params = _parse_params(params)
+    data = _read_upload(scan, runtime.settings.max_upload_bytes)
+    try:
+        job, created = runtime.submit(scan.filename or "", data, job_params, idempotency_key)
+    except ScanError as error:
+        raise HTTPException(422, str(error)) from None
+    except IdempotencyConflictError as error:
+        raise HTTPException(409, str(error)) from None
+    except QueueFullError as error:
+        raise HTTPException(503, f"{error}; retry later", {"Retry-After": "10"}) from None
+    response.headers["Location"] = f"/jobs/{job.id}"
+    if not created:
+        response.headers["Idempotent-Replayed"] = "true"
+    return JobPublic.of(job)
+
+
+def _parse_params(text: str | None) -> JobParams:
+    """The job's params from the form field; 422 naming the bad field."""
+    if text is None or not text.strip():
+        return JobParams()
+    try:
+        return JobCreate.model_validate_json(text)
+    except ValidationError as error:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in item['loc']) or 'params'}: {item['msg']}"
+            for item in error.errors(include_url=False)[:5]
+        )
+        raise HTTPException(422, f"bad params: {problems}") from None
+
+
+def _read_upload(upload: UploadFile, limit: int) -> bytes:
+    """The uploaded file's bytes; 413 past `limit`."""
+    data = upload.file.read(limit + 1)
+    if len(data) > limit:
+        raise HTTPException(413, f"the scan exceeds the upload limit of {limit} bytes")
+    return data
+
+
+@router.get("/jobs", response_model=JobsPublic, tags=["jobs"])
+def list_jobs(
+    runtime: RuntimeDep,
+    status: JobStatus | None = None,
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> JobsPublic:
+    """A page of jobs, newest first, optionally of one status."""
+    jobs, count = runtime.store.list_jobs(status, limit, offset)
+    return JobsPublic(data=[JobPublic.of(j) for j in jobs], count=count, limit=limit, offset=offset)
+
+
+@router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
+def read_job(job: JobDep) -> JobPublic:
+    """A job: status, timings, result (nodes in tying order) or error."""
+    return JobPublic.of(job)
+
+
+@router.post("/jobs/{job_id}/cancel", status_code=202, response_model=JobPublic, tags=["jobs"])
+def cancel_job(job: JobDep, runtime: RuntimeDep) -> JobPublic:
+    """Cancel a queued job now, a running one before its next stage; 409 if it has ended."""
+    if job.status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
+        raise HTTPException(409, f"job {job.id} has already {job.status.value}")
+    return JobPublic.of(runtime.runner.cancel(job.id) or job)
+
+
+@router.get("/jobs/{job_id}/events", response_class=EventSourceResponse, tags=["jobs"])
+async def job_events(
+    job: JobDep,
+    runtime: RuntimeDep,
+    last_event_id: Annotated[int | None, Header(ge=0)] = None,
+) -> AsyncIterator[ServerSentEvent]:
+    """The job's events as server-sent events (one per stage start and end, one per
+    status change), from the first (or after `Last-Event-ID`) until the job ends."""
+    after, ended = last_event_id or 0, False
+    while True:
+        events = await run_in_threadpool(runtime.events.since, job.id, after)
+        for event in events:
+            yield ServerSentEvent(data=event, event=event["kind"], id=str(event["seq"]))
+            after = event["seq"]
+            if event["kind"] == "status" and JobStatus(event["status"]).final:
+                return
+        if ended:  # final for a whole poll and still no final event: none will come
+            return
+        ended = await run_in_threadpool(_has_ended, runtime, job.id)
+        await asyncio.sleep(runtime.settings.sse_poll_s)
+
+
+def _has_ended(runtime: Runtime, job_id: str) -> bool:
+    """Whether the job is in a final state."""
+    job = runtime.store.get(job_id)
+    return job is None or job.status.final
+
+
+@router.get(
+    "/jobs/{job_id}/recording",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+    tags=["jobs"],
+)
+def job_recording(job: JobDep, runtime: RuntimeDep) -> FileResponse:
+    """The job's Rerun recording (`rerun <id>.rrd` replays it); 409 until the job ends."""
+    if not job.status.final:
+        raise HTTPException(409, f"job {job.id} is {job.status.value}: its recording is not done")
+    path = runtime.settings.recording_path(job.id)
+    if not path.is_file():
+        raise HTTPException(404, f"job {job.id} has no recording")
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{job.id}.rrd")
+
+
+@router.get("/healthz", response_model=Health, tags=["health"])
+def healthz() -> Health:
+    """The process is up."""
+    return Health()
+
+
+@router.get(
+    "/readyz", response_model=Readiness, responses={503: {"model": Readiness}}, tags=["health"]
+)
+def readyz(runtime: RuntimeDep) -> Readiness | JSONResponse:
+    """Ready (200) when every service has a liveliness token on the bus, else 503."""
+    required = runtime.settings.services
+    missing = runtime.readiness.missing(required)
+    body = Readiness(ready=not missing, services=runtime.readiness.alive(), missing=missing)
+    return body if not missing else JSONResponse(body.model_dump(), status_code=503)

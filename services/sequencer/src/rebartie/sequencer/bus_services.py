@@ -1,0 +1,177 @@
+"""The pipeline's services over the Zenoh bus, and which services are alive on it.
+
+Calls (DESIGN.md): `rebartie/pose_sampler/sample` (predetect and node models) and
+`rebartie/perception/nodes`, each with its own explicit timeout, payloads from the shared
+codec. A service without a liveliness token fails the job at once instead of waiting for the
+timeout; an error reply becomes a `ServiceError` that names the service and its code.
+Each reply's `timings_ms` gains `bus_encode`, `bus_round_trip` and `bus_decode` (ms), the
+sequencer's side of the bus cost.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import TypeVar
+
+import zenoh
+
+from rebartie.sequencer.pipeline import ServiceError
+from rebartie.shared.bus import ALIVE_PREFIX, BusError, request
+from rebartie.shared.codec import decode, encode
+from rebartie.shared.errors import CodecError
+from rebartie.shared.schemas import (
+    ErrorReply,
+    Message,
+    PerceptionReply,
+    PerceptionRequest,
+    SampleReply,
+    SampleRequest,
+)
+
+log = logging.getLogger(__name__)
+
+PERCEPTION_KEY = "rebartie/perception/nodes"
+SAMPLE_KEY = "rebartie/pose_sampler/sample"
+
+M = TypeVar("M", bound=Message)
+
+
+class LivenessWatch:
+    """The services whose liveliness tokens (`rebartie/alive/<service>/<instance>`) are on
+    the bus now, kept up to date by a liveliness subscriber (history included)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._alive: dict[str, set[str]] = {}
+        self._lock = threading.Lock()
+        self._subscriber = session.liveliness().declare_subscriber(
+            f"{ALIVE_PREFIX}/**", self._on_sample, history=True
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # runs on a Zenoh thread: only a dictionary update, never anything that blocks
+        parts = str(sample.key_expr).split("/")
+        if len(parts) < 4:
+            return
+        service, instance = parts[2], "/".join(parts[3:])
+        with self._lock:
+            instances = self._alive.setdefault(service, set())
+            if sample.kind == zenoh.SampleKind.PUT:
+                instances.add(instance)
+            else:
+                instances.discard(instance)
+
+    def alive(self) -> dict[str, list[str]]:
+        """Every live service with its instances."""
+        with self._lock:
+            return {name: sorted(found) for name, found in self._alive.items() if found}
+
+    def missing(self, services: tuple[str, ...] | list[str]) -> list[str]:
+        """Those of `services` with no live instance."""
+        alive = self.alive()
+        return [name for name in services if name not in alive]
+
+    def close(self) -> None:
+        """Stop watching."""
+        self._subscriber.undeclare()
+
+
+@dataclass(frozen=True)
+class StageTimeouts:
+    """Query timeouts in seconds, per stage."""
+
+    predetect_s: float = 30.0
+    perception_s: float = 60.0
+    sampling_s: float = 120.0
+
+
+class BusServices:
+    """`PipelineServices` as queries on a Zenoh session (thread-safe: one query per call)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        timeouts: StageTimeouts = StageTimeouts(),
+        watch: LivenessWatch | None = None,
+    ) -> None:
+        self._session = session
+        self._timeouts = timeouts
+        self._watch = watch
+
+    def predetect(self, request: SampleRequest) -> SampleReply:
+        """The predetect model's pose for the whole scene."""
+        timeout = self._timeouts.predetect_s
+        return self._call("pose_sampler", SAMPLE_KEY, request, SampleReply, timeout)
+
+    def perceive(self, request: PerceptionRequest) -> PerceptionReply:
+        """Perception's ordered nodes."""
+        timeout = self._timeouts.perception_s
+        return self._call("perception", PERCEPTION_KEY, request, PerceptionReply, timeout)
+
+    def sample(self, request: SampleRequest) -> SampleReply:
+        """The node model's pose for every crop."""
+        timeout = self._timeouts.sampling_s
+        return self._call("pose_sampler", SAMPLE_KEY, request, SampleReply, timeout)
+
+    def _call(
+        self, service: str, key: str, message: Message, expected: type[M], timeout_s: float
+    ) -> M:
+        """Send `message` to `key`, return the reply; ServiceError on any failure."""
+        self._check_alive(service)
+        start = time.perf_counter()
+        payload = encode(message)
+        sent = time.perf_counter()
+        try:
+            answer = request(self._session, key, payload, timeout_s)
+        except BusError as error:
+            raise _service_error(error, service, key, timeout_s) from None
+        received = time.perf_counter()
+        reply = _decoded(answer, expected, service)
+        reply.timings_ms.update(
+            bus_encode=(sent - start) * 1e3,
+            bus_round_trip=(received - sent) * 1e3,
+            bus_decode=(time.perf_counter() - received) * 1e3,
+        )
+        return reply
+
+    def _check_alive(self, service: str) -> None:
+        """Fail at once when no instance of `service` has a liveliness token."""
+        if self._watch is not None and self._watch.missing([service]):
+            raise ServiceError(
+                "service_unavailable",
+                f"the {service} service is not running "
+                f"(no liveliness token under {ALIVE_PREFIX}/{service}/)",
+                service,
+            )
+
+
+def _decoded(answer: bytes, expected: type[M], service: str) -> M:
+    """The reply in `answer`; ServiceError for an ErrorReply or an unreadable payload."""
+    try:
+        reply = decode(answer, (expected, ErrorReply))
+    except CodecError as error:
+        message = f"{service} answered an unreadable reply: {error}"
+        raise ServiceError("bad_reply", message, service) from None
+    if isinstance(reply, ErrorReply):
+        raise _from_error_reply(reply)
+    return reply
+
+
+def _from_error_reply(reply: ErrorReply) -> ServiceError:
+    """A ServiceError carrying a service's ErrorReply."""
+    return ServiceError(reply.code, f"{reply.service}: {reply.message}", reply.service)
+
+
+def _service_error(error: BusError, service: str, key: str, timeout_s: float) -> ServiceError:
+    """The ServiceError of a failed query: the service's error reply, or a timeout."""
+    payload = getattr(error, "payload", None)
+    if payload is None:
+        message = f"no answer from the {service} service on {key} within {timeout_s:g} s"
+        return ServiceError("service_timeout", message, service)
+    try:
+        return _from_error_reply(decode(payload, ErrorReply))
+    except CodecError:
+        text = bytes(payload[:200]).decode("utf-8", "replace")
+        return ServiceError("service_error", f"{service} failed: {text}", service)

@@ -1,0 +1,120 @@
+"""What a job is: its status, its parameters, its result and its structured error.
+
+These models are stored as JSON in the job store and served by the API as they are.
+Units: metres; poses `{"position", "quat_xyzw"}` (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from enum import StrEnum
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, JsonValue, field_validator
+
+from rebartie.shared.schemas import Pose, Vector3
+
+JOB_ID_PATTERN = r"^[0-9a-f]{32}$"
+_JOB_ID = re.compile(JOB_ID_PATTERN)
+
+
+def new_job_id() -> str:
+    """A fresh job id: 32 lower-case hex digits (safe in file names and Zenoh keys)."""
+    return uuid.uuid4().hex
+
+
+def is_job_id(text: str) -> bool:
+    """Whether `text` has the form of a job id."""
+    return bool(_JOB_ID.match(text))
+
+
+class JobStatus(StrEnum):
+    """Where a job is in its life: queued -> running -> one of the three final states."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+    @property
+    def final(self) -> bool:
+        """Whether the job will not change any more."""
+        return self in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED)
+
+
+class JobParams(BaseModel):
+    """The optional `params` of a job (JSON in `POST /jobs`).
+
+    `order` the tying order's name (perception's orders, "paper" by default);
+    `camera_to_robot` the scan (camera) frame's pose in the robot frame: when given, every
+    returned center, frame and pose is expressed in the robot frame; `n_samples` candidate
+    poses the sampler draws per node; `seed` makes a job repeatable; `up` the scan's up
+    direction; `perception` perception parameters by name (e.g. `bar_diameter_m`).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    order: str = Field("paper", min_length=1, max_length=64)
+    camera_to_robot: Pose | None = None
+    n_samples: int = Field(32, ge=1, le=4096)
+    seed: int = Field(0, ge=0, lt=2**63)
+    up: Vector3 = (0.0, 0.0, 1.0)
+    perception: dict[str, JsonValue] = Field(default_factory=dict)
+
+    @field_validator("up")
+    @classmethod
+    def _nonzero_up(cls, up: tuple[float, float, float]) -> tuple[float, float, float]:
+        if sum(u * u for u in up) < 1e-18:
+            raise ValueError("up vector of zero length")
+        return up
+
+
+class JobError(BaseModel):
+    """Why a job failed or stopped: a snake_case `code`, a `message` for the operator, the
+    `stage` it happened in and the `service` that failed, if one did."""
+
+    code: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
+    message: str
+    stage: str | None = None
+    service: str | None = None
+
+
+class NodePlan(BaseModel):
+    """One node of the tying sequence: its `index` in tying order, `center` (3,) metres,
+    perception's PCA `frame`, the tying `pose` (z: the gun's approach), and the evidence:
+    sampler `confidence`, gun `clearance_m`, whether the gun `collides`, perception `flags`."""
+
+    index: int
+    center: Vector3
+    frame: Pose
+    pose: Pose
+    confidence: float
+    clearance_m: float | None = None
+    collides: bool = False
+    flags: list[str] = Field(default_factory=list)
+    crop_points: int
+
+
+class JobTimings(BaseModel):
+    """Wall times of a job in milliseconds: `stages_ms` as the sequencer measured each
+    stage (plus "total"), `services_ms` as each service reported its own steps (with
+    "bus_*" entries for encoding, transport and decoding when the stage went over the bus)."""
+
+    stages_ms: dict[str, float] = Field(default_factory=dict)
+    services_ms: dict[str, dict[str, float]] = Field(default_factory=dict)
+
+
+class JobResult(BaseModel):
+    """The tying plan of a scan: `nodes` in tying order, all in `frame_id` ("scan" or,
+    with `camera_to_robot`, "robot"); `t_prev` the pre-detected pose perception started
+    from (None without a predetect model), and where it came from; `path_length_m` the
+    tool path through the centers."""
+
+    frame_id: Literal["scan", "robot"]
+    nodes: list[NodePlan]
+    t_prev: Pose | None
+    t_prev_source: str
+    path_length_m: float
+    scan_points: int

@@ -1,0 +1,79 @@
+"""The FastAPI app of the sequencer, assembled: router, body limit, error handlers, and a
+lifespan that starts the runtime (bus session, store, workers) and closes it."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from rebartie.sequencer import api
+from rebartie.sequencer.runtime import Runtime
+from rebartie.sequencer.settings import SequencerSettings
+from rebartie.shared.errors import RebartieError
+
+log = logging.getLogger(__name__)
+
+FORM_OVERHEAD_BYTES = 1 << 20  # multipart boundaries, headers and the params field
+
+DESCRIPTION = """Plans robotic rebar tying from a 3D scan.
+
+Upload a scan to `POST /jobs`, follow `GET /jobs/{id}/events`, read the ordered tying poses
+from `GET /jobs/{id}` and replay every stage with `rerun` on `GET /jobs/{id}/recording`.
+Metres and radians; poses are `{"position": [x, y, z], "quat_xyzw": [x, y, z, w]}`.
+"""
+
+
+def create_app(
+    settings: SequencerSettings,
+    make_runtime: Callable[[SequencerSettings], Runtime] = Runtime.connect,
+) -> FastAPI:
+    """The sequencer's app; `make_runtime` builds what it stands on when it starts."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        runtime = make_runtime(settings)
+        runtime.start()
+        app.state.runtime = runtime
+        try:
+            yield
+        finally:
+            runtime.close()
+
+    app = FastAPI(
+        title="rebartie sequencer",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        max_body_size=settings.max_upload_bytes + FORM_OVERHEAD_BYTES,
+    )
+    app.include_router(api.router)
+    _add_error_handlers(app, settings)
+    return app
+
+
+def _add_error_handlers(app: FastAPI, settings: SequencerSettings) -> None:
+    """Clear messages for too large bodies and user errors; a 500 only for real bugs."""
+
+    async def on_http_error(request: Request, error: StarletteHTTPException):
+        if error.status_code == 413 and error.detail == "Content Too Large":
+            limit = settings.max_upload_bytes
+            detail = f"the upload exceeds the limit of {limit} bytes (REBARTIE_MAX_UPLOAD_BYTES)"
+            return JSONResponse({"detail": detail}, status_code=413)
+        return await http_exception_handler(request, error)
+
+    async def on_user_error(request: Request, error: RebartieError) -> JSONResponse:
+        return JSONResponse({"detail": str(error)}, status_code=400)
+
+    async def on_bug(request: Request, error: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse({"detail": f"internal error: {type(error).__name__}"}, 500)
+
+    app.add_exception_handler(StarletteHTTPException, on_http_error)
+    app.add_exception_handler(RebartieError, on_user_error)
+    app.add_exception_handler(Exception, on_bug)

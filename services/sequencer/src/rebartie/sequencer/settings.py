@@ -1,0 +1,65 @@
+"""The sequencer's settings: one pydantic-settings object, read once from the environment.
+
+Every field can be set as `REBARTIE_<FIELD>` (for example `REBARTIE_PORT=8080`); the bus's
+fields nest with a double underscore (`REBARTIE_BUS__CONNECT='["tcp/10.0.0.2:7447"]'`).
+Command-line options override the environment.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, PositiveFloat, PositiveInt
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from rebartie.shared.bus import BusSettings
+
+REQUIRED_SERVICES = ("perception", "pose_sampler")
+
+
+class SequencerSettings(BaseSettings):
+    """How the sequencer serves HTTP, stores jobs, runs them and talks to the services."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="REBARTIE_", env_nested_delimiter="__", extra="ignore", frozen=True
+    )
+
+    bus: BusSettings = Field(default_factory=BusSettings)
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    data_dir: Path = Field(Path("."), description="jobs.sqlite3, scans/ and recordings/")
+    max_upload_bytes: PositiveInt = 256 * 2**20
+    max_points: PositiveInt = 5_000_000
+    queue_size: PositiveInt = Field(64, description="queued jobs beyond this are refused (503)")
+    concurrency: PositiveInt = Field(1, description="jobs run at once (worker threads)")
+    max_attempts: PositiveInt = Field(2, description="runs of a job cut off by a restart")
+    predetect_timeout_s: PositiveFloat = 30.0
+    perception_timeout_s: PositiveFloat = 60.0
+    sampling_timeout_s: PositiveFloat = 120.0
+    shutdown_timeout_s: PositiveFloat = 10.0
+    services: tuple[str, ...] = REQUIRED_SERVICES
+    rerun_connect: str | None = Field(
+        None, description="stream each job live to this viewer too, e.g. rerun+http://..."
+    )
+    record: bool = Field(True, description="write recordings/<id>.rrd for every job")
+    max_recorded_points: PositiveInt = Field(300_000, description="scan points drawn per layer")
+    sse_poll_s: PositiveFloat = Field(0.2, description="how often an SSE stream looks for events")
+
+    @property
+    def database_path(self) -> Path:
+        """The SQLite job store."""
+        return self.data_dir / "jobs.sqlite3"
+
+    @property
+    def scans_dir(self) -> Path:
+        """Uploaded scans, one file `<id>.<ext>` per job."""
+        return self.data_dir / "scans"
+
+    @property
+    def recordings_dir(self) -> Path:
+        """Rerun recordings, one file `<id>.rrd` per job."""
+        return self.data_dir / "recordings"
+
+    def recording_path(self, job_id: str) -> Path:
+        """The `.rrd` file of a job."""
+        return self.recordings_dir / f"{job_id}.rrd"

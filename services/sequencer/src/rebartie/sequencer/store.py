@@ -1,0 +1,373 @@
+"""The job store: jobs and their events in one SQLite file (WAL), safe to share by threads.
+
+A job moves queued -> running -> succeeded | failed | cancelled; every move is one
+conditional UPDATE, so two workers can never both claim a job and a cancelled job is never
+started. Restart policy (`recover`): a job left `running` by a sequencer that died was cut
+off between two stages or inside one; the pipeline only reads and queries, so running it
+again is safe: it is requeued, unless it has already been started `max_attempts` times (it
+may be what killed the sequencer), then it fails with code `interrupted`. Queued jobs
+stay queued and are picked up again in creation order.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rebartie.sequencer.jobs import JobError, JobParams, JobResult, JobStatus, JobTimings
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    status TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    started_at REAL,
+    finished_at REAL,
+    params TEXT NOT NULL,
+    scan_name TEXT NOT NULL,
+    scan_path TEXT NOT NULL,
+    scan_points INTEGER NOT NULL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    timings TEXT NOT NULL DEFAULT '{}',
+    result TEXT,
+    error TEXT,
+    idempotency_key TEXT UNIQUE,
+    request_hash TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_by_status ON jobs (status, created_at);
+CREATE TABLE IF NOT EXISTS events (
+    job_id TEXT NOT NULL REFERENCES jobs (id),
+    seq INTEGER NOT NULL,
+    event TEXT NOT NULL,
+    PRIMARY KEY (job_id, seq)
+);
+"""
+
+
+class IdempotencyConflictError(Exception):
+    """An idempotency key is reused with a different request; `job` is its first job."""
+
+    def __init__(self, job: Job) -> None:
+        super().__init__(f"idempotency key already used for job {job.id} with another request")
+        self.job = job
+
+
+@dataclass(frozen=True)
+class Job:
+    """One row of the job store, with its JSON columns parsed. Times: Unix seconds."""
+
+    id: str
+    status: JobStatus
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    params: JobParams
+    scan_name: str
+    scan_path: str
+    scan_points: int
+    attempts: int
+    cancel_requested: bool
+    timings: JobTimings
+    result: JobResult | None
+    error: JobError | None
+    idempotency_key: str | None
+    request_hash: str | None
+
+    @classmethod
+    def from_row(cls, row: sqlite3.Row) -> Job:
+        """A job from a `jobs` row."""
+        return cls(
+            id=row["id"],
+            status=JobStatus(row["status"]),
+            created_at=row["created_at"],
+            started_at=row["started_at"],
+            finished_at=row["finished_at"],
+            params=JobParams.model_validate_json(row["params"]),
+            scan_name=row["scan_name"],
+            scan_path=row["scan_path"],
+            scan_points=row["scan_points"],
+            attempts=row["attempts"],
+            cancel_requested=bool(row["cancel_requested"]),
+            timings=JobTimings.model_validate_json(row["timings"]),
+            result=_parsed(JobResult, row["result"]),
+            error=_parsed(JobError, row["error"]),
+            idempotency_key=row["idempotency_key"],
+            request_hash=row["request_hash"],
+        )
+
+
+def _parsed(model, text: str | None):
+    """`model` parsed from JSON text, or None."""
+    return None if text is None else model.model_validate_json(text)
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What `recover` did: ids of the jobs put back in the queue and of those failed."""
+
+    requeued: list[str]
+    failed: list[str]
+
+
+class JobStore:
+    """Jobs and their events in the SQLite file `path` (created with its folder if absent)."""
+
+    def __init__(self, path: str | Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # one connection behind a lock: SQLite serialises writers anyway, and WAL lets
+        # other processes (a second sequencer, sqlite3 on the command line) read meanwhile
+        self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._lock = threading.RLock()
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA busy_timeout=5000")
+            self._db.executescript(SCHEMA)
+        self.path = path
+
+    def close(self) -> None:
+        """Close the database connection."""
+        with self._lock:
+            self._db.close()
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        """The connection inside BEGIN IMMEDIATE ... COMMIT (rolled back on error)."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    # ------------------------------------------------------------------------- reading
+
+    def get(self, job_id: str) -> Job | None:
+        """The job `job_id`, or None if there is none."""
+        with self._lock:
+            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return None if row is None else Job.from_row(row)
+
+    def list_jobs(
+        self, status: JobStatus | None = None, limit: int = 50, offset: int = 0
+    ) -> tuple[list[Job], int]:
+        """A page of jobs, newest first, optionally of one status, and how many there are."""
+        where, args = ("WHERE status = ?", [status.value]) if status else ("", [])
+        with self._lock:
+            rows = self._db.execute(
+                f"SELECT * FROM jobs {where} ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
+                [*args, limit, offset],
+            ).fetchall()
+            total = self._db.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0]
+        return [Job.from_row(row) for row in rows], total
+
+    def find_by_idempotency_key(self, key: str) -> Job | None:
+        """The job made with idempotency key `key`, or None."""
+        with self._lock:
+            query = "SELECT * FROM jobs WHERE idempotency_key = ?"
+            row = self._db.execute(query, (key,)).fetchone()
+        return None if row is None else Job.from_row(row)
+
+    def count(self, status: JobStatus) -> int:
+        """How many jobs have `status`."""
+        with self._lock:
+            query = "SELECT COUNT(*) FROM jobs WHERE status = ?"
+            return self._db.execute(query, (status.value,)).fetchone()[0]
+
+    def queued_ids(self) -> list[str]:
+        """Ids of the queued jobs, oldest first."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id FROM jobs WHERE status = 'queued' ORDER BY created_at, id"
+            ).fetchall()
+        return [row["id"] for row in rows]
+
+    def cancel_requested(self, job_id: str) -> bool:
+        """Whether someone asked to cancel the (running) job `job_id`."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT cancel_requested FROM jobs WHERE id = ?", (job_id,)
+            ).fetchone()
+        return bool(row and row["cancel_requested"])
+
+    # ------------------------------------------------------------------------- writing
+
+    def create(
+        self,
+        job_id: str,
+        params: JobParams,
+        scan_name: str,
+        scan_path: str,
+        scan_points: int,
+        idempotency_key: str | None = None,
+        request_hash: str | None = None,
+    ) -> tuple[Job, bool]:
+        """Insert a queued job; (the job, True), or (the earlier job, False) when
+        `idempotency_key` was already used for the same `request_hash`.
+
+        Raises `IdempotencyConflictError` when the key was used for another request.
+        """
+        with self._transaction() as db:
+            if idempotency_key is not None:
+                row = db.execute(
+                    "SELECT * FROM jobs WHERE idempotency_key = ?", (idempotency_key,)
+                ).fetchone()
+                if row is not None:
+                    earlier = Job.from_row(row)
+                    if earlier.request_hash != request_hash:
+                        raise IdempotencyConflictError(earlier)
+                    return earlier, False
+            db.execute(
+                "INSERT INTO jobs (id, status, created_at, params, scan_name, scan_path,"
+                " scan_points, idempotency_key, request_hash) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    job_id,
+                    JobStatus.QUEUED.value,
+                    time.time(),
+                    params.model_dump_json(),
+                    scan_name,
+                    scan_path,
+                    scan_points,
+                    idempotency_key,
+                    request_hash,
+                ),
+            )
+        return self._existing(job_id), True
+
+    def claim(self, job_id: str) -> Job | None:
+        """Move a queued job to running (one more attempt); None if it is not queued."""
+        with self._lock:
+            cursor = self._db.execute(
+                "UPDATE jobs SET status = 'running', started_at = ?, attempts = attempts + 1"
+                " WHERE id = ? AND status = 'queued'",
+                (time.time(), job_id),
+            )
+        return self.get(job_id) if cursor.rowcount == 1 else None
+
+    def finish(
+        self,
+        job_id: str,
+        status: JobStatus,
+        timings: JobTimings,
+        result: JobResult | None = None,
+        error: JobError | None = None,
+    ) -> Job:
+        """Give a running job its final `status`, timings, result or error."""
+        if not status.final:
+            raise ValueError(f"{status} is not a final status")
+        self._update_running(
+            job_id,
+            status=status.value,
+            finished_at=time.time(),
+            timings=timings.model_dump_json(),
+            result=None if result is None else result.model_dump_json(),
+            error=None if error is None else error.model_dump_json(),
+        )
+        return self._existing(job_id)
+
+    def requeue(self, job_id: str) -> Job:
+        """Put a running job back in the queue, handed back cleanly at a stage end (the
+        sequencer is stopping): that run does not count as an attempt."""
+        with self._lock:
+            cursor = self._db.execute(
+                "UPDATE jobs SET status = 'queued', started_at = NULL, attempts = attempts - 1"
+                " WHERE id = ? AND status = 'running'",
+                (job_id,),
+            )
+        if cursor.rowcount != 1:
+            raise KeyError(f"job {job_id} is not running")
+        return self._existing(job_id)
+
+    def _update_running(self, job_id: str, **columns: Any) -> None:
+        """Set `columns` of `job_id` if it is running; KeyError if it is not."""
+        assignments = ", ".join(f"{name} = ?" for name in columns)
+        with self._lock:
+            cursor = self._db.execute(
+                f"UPDATE jobs SET {assignments} WHERE id = ? AND status = 'running'",
+                [*columns.values(), job_id],
+            )
+        if cursor.rowcount != 1:
+            raise KeyError(f"job {job_id} is not running")
+
+    def request_cancel(self, job_id: str) -> Job | None:
+        """Cancel a queued job at once, flag a running one; None if there is no such job.
+
+        A job that has already ended is returned unchanged.
+        """
+        error = JobError(code="cancelled", message="cancelled before it started", stage="queue")
+        with self._transaction() as db:
+            db.execute(
+                "UPDATE jobs SET status = 'cancelled', finished_at = ?, error = ?"
+                " WHERE id = ? AND status = 'queued'",
+                (time.time(), error.model_dump_json(), job_id),
+            )
+            db.execute(
+                "UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = 'running'",
+                (job_id,),
+            )
+        return self.get(job_id)
+
+    def recover(self, max_attempts: int) -> Recovery:
+        """After a restart: requeue the jobs left running, or fail those tried too often."""
+        error = JobError(
+            code="interrupted",
+            message=f"the sequencer stopped while this job ran, {max_attempts} times",
+            stage="runner",
+        )
+        with self._transaction() as db:
+            rows = db.execute("SELECT id, attempts FROM jobs WHERE status = 'running'").fetchall()
+            failed = [row["id"] for row in rows if row["attempts"] >= max_attempts]
+            requeued = [row["id"] for row in rows if row["attempts"] < max_attempts]
+            db.executemany(
+                "UPDATE jobs SET status = 'failed', finished_at = ?, error = ? WHERE id = ?",
+                [(time.time(), error.model_dump_json(), job_id) for job_id in failed],
+            )
+            db.executemany(
+                "UPDATE jobs SET status = 'queued', started_at = NULL, cancel_requested = 0"
+                " WHERE id = ?",
+                [(job_id,) for job_id in requeued],
+            )
+        return Recovery(requeued=requeued, failed=failed)
+
+    def _existing(self, job_id: str) -> Job:
+        """The job `job_id`, which must exist."""
+        job = self.get(job_id)
+        if job is None:
+            raise KeyError(f"no job {job_id}")
+        return job
+
+    # ------------------------------------------------------------------------- events
+
+    def add_event(self, job_id: str, event: dict[str, Any]) -> dict[str, Any]:
+        """Append an event to a job's log; the event with its `seq` (1, 2, ...) and `time`."""
+        with self._transaction() as db:
+            seq = db.execute(
+                "SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE job_id = ?", (job_id,)
+            ).fetchone()[0]
+            stored = {"job_id": job_id, "seq": seq, "time": time.time(), **event}
+            db.execute(
+                "INSERT INTO events (job_id, seq, event) VALUES (?, ?, ?)",
+                (job_id, seq, json.dumps(stored)),
+            )
+        return stored
+
+    def events(self, job_id: str, after: int = 0) -> list[dict[str, Any]]:
+        """A job's events with `seq` above `after`, in order."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT event FROM events WHERE job_id = ? AND seq > ? ORDER BY seq",
+                (job_id, after),
+            ).fetchall()
+        return [json.loads(row["event"]) for row in rows]
