@@ -20,12 +20,13 @@ $rebartie serve --port "$port" --data-dir "$out/data" > "$out/serve.log" 2>&1 &
 stack=$!
 stop_stack() { kill -TERM "$stack" 2>/dev/null && wait "$stack" 2>/dev/null || true; }
 trap stop_stack EXIT
+ready() { .venv/bin/python -c "import httpx, sys; sys.exit(httpx.get('$url/readyz').status_code != 200)" 2>/dev/null; }
 for _ in $(seq 180); do
-  curl -sf "$url/readyz" > /dev/null && break
+  ready && break
   kill -0 "$stack" 2>/dev/null || { cat "$out/serve.log"; exit 1; }
   sleep 1
 done
-curl -sf "$url/readyz" > /dev/null || { echo "the stack did not get ready"; exit 1; }
+ready || { echo "the stack did not get ready"; exit 1; }
 
 echo "== 3. POST /jobs with the scan, then follow the job"
 $rebartie submit "$scan" --url "$url" --wait --recording "$out/job.rrd" --json > "$out/job.json"

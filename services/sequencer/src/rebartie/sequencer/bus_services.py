@@ -84,7 +84,7 @@ class StageTimeouts:
 
     predetect_s: float = 30.0
     perception_s: float = 60.0
-    sampling_s: float = 120.0
+    sampling_s: float = 600.0
 
 
 class BusServices:

@@ -35,7 +35,7 @@ class SequencerSettings(BaseSettings):
     max_attempts: PositiveInt = Field(2, description="runs of a job cut off by a restart")
     predetect_timeout_s: PositiveFloat = 30.0
     perception_timeout_s: PositiveFloat = 60.0
-    sampling_timeout_s: PositiveFloat = 120.0
+    sampling_timeout_s: PositiveFloat = 600.0  # a batch of 36 crops on a busy 2-core CPU
     shutdown_timeout_s: PositiveFloat = 10.0
     services: tuple[str, ...] = REQUIRED_SERVICES
     rerun_connect: str | None = Field(
