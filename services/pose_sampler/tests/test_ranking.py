@@ -51,3 +51,16 @@ def test_the_true_pose_clears_its_node_and_a_turned_one_collides(node_scene):
     assert clearance.collides(clearance.clearance_m(tree, turned[None]))[0]
     shifted = pose @ se3.make_transform(np.eye(3), np.array([0.0, 0.05, 0.0]))
     assert clearance.collides(clearance.clearance_m(tree, shifted[None]))[0]
+
+
+def test_poses_facing_the_sensor_are_half_turned_about_x():
+    from rebartie.pose_sampler.sampler import facing_away_from_origin
+
+    rng = np.random.default_rng(2)
+    poses = se3.random_transform(rng, 20, translation_scale=1.0)
+    turned = facing_away_from_origin(poses)
+    away = np.einsum("ki,ki->k", turned[:, :3, 2], turned[:, :3, 3])
+    assert np.all(away >= 0)
+    np.testing.assert_allclose(turned[:, :3, 0], poses[:, :3, 0])  # x kept, y and z flipped
+    np.testing.assert_allclose(turned[:, :3, 3], poses[:, :3, 3])
+    np.testing.assert_allclose(np.linalg.det(turned[:, :3, :3]), 1.0)

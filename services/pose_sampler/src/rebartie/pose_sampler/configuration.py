@@ -101,6 +101,9 @@ class SamplingConfig:
     step_fraction: float = 0.5  # Langevin step as a fraction of the noise variance at t
     temperature: float = 1.0  # scale of the Langevin noise (0: deterministic descent)
     seed_region: str = "gaussian"  # "gaussian" around the cloud's mean, or "box": its bounds
+    # clouds in the scan frame, whose origin is the sensor: turn samples whose z points
+    # towards it half a turn about x (the gun approaches from the camera's side)
+    face_away_from_origin: bool = False
     symmetry_order: int = 4  # quarter turns about the approach axis give the same pose
     agree_m: float = 0.004  # two samples agree within these distances
     agree_rad: float = 0.07
@@ -194,7 +197,13 @@ def default_config(name: str) -> SamplerModelConfig:
             ),
             diffusion=DiffusionSchedule(angular_scale=2.0, linear_scale_m=0.2, t_min=0.005),
             data=DataConfig(voxel_m=0.025, max_points=8000, crop_radius_m=None),
-            sampling=SamplingConfig(n_samples=16, seed_region="box", agree_m=0.03, agree_rad=0.3),
+            sampling=SamplingConfig(
+                n_samples=16,
+                seed_region="box",
+                face_away_from_origin=True,
+                agree_m=0.03,
+                agree_rad=0.3,
+            ),
             train=TrainConfig(suite="train-1", steps=800, demos_per_step=4, center_jitter_m=0.0),
         )
     raise ValueError(f"unknown model {name!r}: choose one of {', '.join(MODEL_NAMES)}")

@@ -89,11 +89,11 @@ class ChannelwiseProduct(torch.nn.Module):
         blocks = torch.split(x, [mul * (2 * l1 + 1) for mul, l1, _, _ in self.groups], -1)
         group_weights = torch.split(weights, [mul * p for mul, _, p, _ in self.groups], -1)
         out = []
-        for i, (mul, l1, n_paths, _) in enumerate(self.groups):
+        for i, (mul, l1, n_paths, width) in enumerate(self.groups):
             coupling = torch.einsum("en,mnk->emk", sh, getattr(self, f"cg_{i}"))
             product = torch.bmm(blocks[i].reshape(n, mul, 2 * l1 + 1), coupling)
             scale = group_weights[i].reshape(n, mul, n_paths)
-            out.append((product * (scale @ getattr(self, f"spread_{i}"))).reshape(n, -1))
+            out.append((product * (scale @ getattr(self, f"spread_{i}"))).reshape(n, mul * width))
         return torch.cat(out, -1)
 
     def arrange(self, sums: torch.Tensor) -> torch.Tensor:

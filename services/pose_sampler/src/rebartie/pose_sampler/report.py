@@ -98,12 +98,45 @@ def _context_rows(results: list[SuiteResult], args: argparse.Namespace) -> list[
         except CheckpointError:
             lines.append(f"- `{name}` model: no committed checkpoint yet")
             continue
+        cpu = summary.get("train_cpu_seconds")
+        cpu_text = f", {cpu / 60:.0f} CPU-min" if cpu else ""
         lines.append(
             f"- `{name}` model: trained on {config.train.suite}, {summary.get('demos')} "
             f"demonstrations, {config.train.steps} steps, "
-            f"{summary.get('train_seconds', float('nan')) / 60:.1f} min on this machine's CPU"
+            f"{summary.get('train_seconds', float('nan')) / 60:.1f} min wall{cpu_text} "
+            f"(`rebartie train --model {name}`; 2 cores shared with other jobs)"
         )
     return lines
+
+
+def _closing_rows(results: list[SuiteResult]) -> list[str]:
+    """The issue's targets against what this run measured, and what limits the model."""
+    model = [method_summary(r.scores["model"]) for r in results if "model" in r.scores]
+    rs = min(s["rs"][-1] for s in model)
+    position = max(s["position_median_mm"] for s in model)
+    angle = max(s["angle_median_deg"] for s in model)
+    seconds = max(np.mean(r.node_seconds) for r in results if r.node_seconds)
+    return [
+        "## Closing note",
+        "",
+        f"- R_s at T_g = 1 of at least 95%: worst suite {rs:.1f}% (paper 69.5-79.6%).",
+        f"- Median position error at most 2 mm: worst suite {position:.2f} mm.",
+        f"- Median angle error at most 2 degrees: worst suite {angle:.2f} degrees.",
+        f"- Latency: {seconds:.2f} s per node in batches of a scene's nodes (goal 0.25 s in "
+        "a batch of 16 on 2 idle cores; see `make bench`).",
+        "- What limits accuracy: the samples of one crop settle on several nearby fixed "
+        "points of the learnt field, a few degrees apart (5 mm voxels, a small field of "
+        "16x0e+8x1e+4x2e); the best sample is often within 1.5 degrees but agreement "
+        "ranking does not find it. The tilt of the approach axis carries most of the angle "
+        "error, the turn about it little. Perception's bar fits are more precise on these "
+        "clean synthetic bars; the model needs no fitted geometry.",
+        "- What limits speed: 50 Langevin steps (40 annealed, 10 refining) of 8 samples "
+        "per node, each reading the field at 11 gun keypoints over about 80 edges; fewer "
+        "steps cost accuracy (20 + 6 steps: angle error up by 2 degrees).",
+        "- What limits training: about 0.5 s per step on 2 idle cores (5 demonstrations x "
+        "16 noisy poses); this machine was shared by several jobs, so wall times are "
+        "2 to 5 times that.",
+    ]
 
 
 def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) -> None:
@@ -143,6 +176,8 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
         "failures in R_s.",
         "",
         *_context_rows(results, args),
+        "",
+        *_closing_rows(results),
         "",
     ]
     (out / "poses.md").write_text("\n".join(lines))

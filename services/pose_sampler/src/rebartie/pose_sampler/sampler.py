@@ -159,6 +159,8 @@ class PoseSampler:
         poses[..., :3, 3] *= unit
         poses = se3.invert(inputs.motions)[:, None] @ poses  # back to each cloud's frame
         poses = poses.reshape(len(clouds), views * per_view, 4, 4)[:, : sampling.n_samples]
+        if sampling.face_away_from_origin:
+            poses = facing_away_from_origin(poses)
         return list(poses)
 
     def _estimate(self, samples: np.ndarray, scene: cKDTree, sampling) -> PoseEstimate:
@@ -183,6 +185,17 @@ class PoseSampler:
             clearance_m=clearance,
             collides=bool(self.clearance.collides(clearance)),
         )
+
+
+def facing_away_from_origin(poses: np.ndarray) -> np.ndarray:
+    """Poses `(..., 4, 4)`, each half-turned about its x axis if its z points at the origin.
+
+    The pre-detection model on a whole scan finds a node's position more reliably than the
+    sign of its approach axis, and perception orients its frames by T_prev's z.
+    """
+    towards = np.einsum("...i,...i->...", poses[..., :3, 2], poses[..., :3, 3]) < 0
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])  # a half turn about x: y and z change sign
+    return np.where(towards[..., None, None], poses @ flip, poses)
 
 
 def scene_trees(scenes: list[np.ndarray]) -> list[cKDTree]:
