@@ -103,6 +103,18 @@ def test_t_prev_picks_the_reference_cluster_and_is_reported(make_grid):
     assert len(result.nodes) == 2
 
 
+def test_t_prev_on_an_obstacle_falls_back_to_every_node_cluster(make_grid, make_plane):
+    scene = make_grid(rows=1, columns=2, diameter=0.016, seed=10)
+    box = make_plane((0.6, 1.2, 0.0), (0.0, 1.0, 0.0), 0.2, np.random.default_rng(3))
+    t_prev = np.eye(4)
+    t_prev[:3, 3] = (0.6, 1.2, 0.0)  # on the obstacle, far from the mesh
+    t_prev[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]
+    result = perceive(np.vstack([scene.points, box]), t_prev=t_prev)
+    assert result.t_prev_source == "given:missed-mesh"
+    assert len(result.nodes) == 2
+    assert not result.rebar_mask[len(scene.points) :].any()  # the obstacle is not rebar
+
+
 @pytest.mark.parametrize("count", [0, 5])
 def test_empty_or_tiny_scans_give_no_nodes(count):
     points = np.random.default_rng(0).uniform(-1, 1, (count, 3))

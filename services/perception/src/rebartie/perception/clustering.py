@@ -93,15 +93,15 @@ def select_rebar_clusters(
     Without a reference (no T-prev) every cluster holding a verified node is rebar. With
     the reference counts `(C,)` the best-matching cluster is rebar (the paper's choice),
     and so is every other node-holding cluster whose bars are the reference cluster's size
-    (within `radius_tolerance`): further layers fall into clusters of their own.
+    (within `radius_tolerance`): further layers fall into clusters of their own. When
+    T-prev missed the mesh (no cluster near it, or the nearest holds no verified node: an
+    obstacle), the choice falls back to every node-holding cluster.
     """
     holding = np.unique(node_clusters[node_clusters >= 0])
-    if reference is None or len(reference) == 0 or reference.max() == 0:
+    best = reference_cluster(node_clusters, reference)
+    if best is None:
         return holding
-    best = int(np.argmax(reference))
     own = node_radii[node_clusters == best]
-    if len(own) == 0:
-        return np.union1d([best], holding)
     size = np.median(own)
     similar = [
         c
@@ -109,3 +109,12 @@ def select_rebar_clusters(
         if abs(np.median(node_radii[node_clusters == c]) - size) <= radius_tolerance * size
     ]
     return np.union1d([best], similar).astype(np.int64)
+
+
+def reference_cluster(node_clusters: np.ndarray, reference: np.ndarray | None) -> int | None:
+    """The cluster best matching the reference `(C,)`, or None when T-prev missed the mesh:
+    no reference point near any cluster, or the best cluster holds no verified node."""
+    if reference is None or len(reference) == 0 or reference.max() == 0:
+        return None
+    best = int(np.argmax(reference))
+    return best if np.any(node_clusters == best) else None

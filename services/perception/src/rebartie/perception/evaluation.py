@@ -18,7 +18,7 @@ import numpy as np
 
 from rebartie.perception.ordering import layer_tolerance, order_nodes, travel_length
 from rebartie.perception.params import PerceptionParams
-from rebartie.perception.pipeline import perceive
+from rebartie.perception.pipeline import MISSED_SOURCE, perceive
 from rebartie.perception.report import write_report
 from rebartie.perception.t_prev import T_PREV_SOURCES, TPrevProvider
 from rebartie.shared.metrics import match_nodes, rotation_error
@@ -49,6 +49,8 @@ class SceneOutcome:
     travel_paper_m: float
     travel_serpentine_m: float
     flagged: int
+    t_prev_missed: bool = False  # T-prev was given but near no node-holding cluster
+    t_prev_ms: float = 0.0  # time to get T-prev (the pre-detection model's sampling)
 
     @property
     def success(self) -> float:
@@ -76,7 +78,9 @@ def evaluate_scene(
 ) -> SceneOutcome:
     """Perceive one generated scene and score it against its ground truth."""
     truth_poses = [node.pose for node in scene.nodes]
+    start = time.perf_counter()
     t_prev = provider.t_prev(scene.points, truth_poses, index)
+    t_prev_ms = 1000 * (time.perf_counter() - start)
     result = perceive(scene.points, scene.colors, t_prev, scene.up, params)
     truth_centers = np.array([node.center for node in scene.nodes]).reshape(-1, 3)
     match = match_nodes(truth_centers, result.centers)
@@ -105,6 +109,8 @@ def evaluate_scene(
         travel_paper_m=travel_length(result.centers),
         travel_serpentine_m=travel_length(result.centers[serpentine]),
         flagged=sum(bool(node.flags) for node in result.nodes),
+        t_prev_missed=result.t_prev_source == MISSED_SOURCE,
+        t_prev_ms=t_prev_ms,
     )
 
 

@@ -16,6 +16,7 @@ from rebartie.perception.clustering import (
     attach_fragments,
     dbscan_labels,
     drop_small_clusters,
+    reference_cluster,
     reference_counts,
     select_rebar_clusters,
 )
@@ -45,6 +46,7 @@ from rebartie.shared.errors import ScanError
 from rebartie.shared.se3 import make_transform
 
 FALLBACK_SOURCE = "fallback:node-clusters"  # no T-prev: every cluster holding a verified node
+MISSED_SOURCE = "given:missed-mesh"  # T-prev near no node-holding cluster: fallback used
 LADDER_DIAMETERS_M = (0.012, 0.02, 0.032)  # tried when the first bar diameter finds no node
 
 
@@ -148,7 +150,7 @@ def perceive(
     detection = _detect(scan, params, rng, t_prev, timer)
     with timer("select"):
         nodes = merge_duplicates(detection.checked, max(2 * detection.diameter, 0.04))
-        rebar_fine, nodes = _rebar_selection(scan, nodes, t_prev, params)
+        rebar_fine, nodes, t_prev_source = _rebar_selection(scan, nodes, t_prev, params)
     with timer("frames"):
         frame = _frame(scan.fine[rebar_fine], nodes, up_axis, detection.away, scan.fine)
     with timer("order"):
@@ -156,7 +158,9 @@ def perceive(
     centers = np.array([n.center for n in nodes]).reshape(-1, 3)
     with timer("crops"):
         crops = _crops(points, scan, rebar_fine, centers, params)
-    return _result(scan, detection, nodes, crops, frame, rebar_fine, tolerance, t_prev, timer)
+    return _result(
+        scan, detection, nodes, crops, frame, rebar_fine, tolerance, t_prev_source, timer
+    )
 
 
 def _crops(
@@ -269,7 +273,7 @@ def _result(
     frame: np.ndarray,
     rebar_fine: np.ndarray,
     tolerance: float,
-    t_prev: np.ndarray | None,
+    t_prev_source: str,
     timer: StageTimer,
 ) -> PerceptionResult:
     """Assemble the public result with its debug layers over the input points."""
@@ -287,7 +291,7 @@ def _result(
         node_labels=_node_labels(scan, detection, [n.center for n in detected]),
         global_frame=make_transform(frame, origin),
         timings_ms=timer.finish(),
-        t_prev_source="given" if t_prev is not None else FALLBACK_SOURCE,
+        t_prev_source=t_prev_source,
         bar_diameter_m=_measured_diameter(nodes, detection.diameter),
         order_tolerance_m=tolerance,
         rejected_centers=np.array([c.center for c in rejected]).reshape(-1, 3),
@@ -392,8 +396,9 @@ def _consensus_direction(normals: np.ndarray) -> np.ndarray:
 
 def _rebar_selection(
     scan: _Scan, nodes: list[CheckedNode], t_prev: np.ndarray | None, params: PerceptionParams
-) -> tuple[np.ndarray, list[CheckedNode]]:
-    """Mask `(F,)` of the fine voxels in rebar clusters, and the nodes lying in them."""
+) -> tuple[np.ndarray, list[CheckedNode], str]:
+    """Mask `(F,)` of the fine voxels in rebar clusters, the nodes lying in them, and
+    which source chose them (`given`, `given:missed-mesh` or the fallback)."""
     cloud_labels = scan.fine_labels[scan.clustered]
     centers = np.array([n.center for n in nodes]).reshape(-1, 3)
     node_clusters = (
@@ -411,7 +416,12 @@ def _rebar_selection(
         )
     rebar_ids = select_rebar_clusters(node_clusters, radii, reference)
     keep = np.isin(node_clusters, rebar_ids)
-    return np.isin(scan.fine_labels, rebar_ids), [n for n, k in zip(nodes, keep, strict=True) if k]
+    source = FALLBACK_SOURCE
+    if t_prev is not None:
+        matched = reference_cluster(node_clusters, reference) is not None
+        source = "given" if matched else MISSED_SOURCE
+    kept = [n for n, k in zip(nodes, keep, strict=True) if k]
+    return np.isin(scan.fine_labels, rebar_ids), kept, source
 
 
 def _frame(

@@ -139,6 +139,10 @@ def _summary_lines(rows, results, params: PerceptionParams) -> list[str]:
         f"{sum(o.n_detected for o in outcomes)} detected, "
         f"{sum(o.n_found for o in outcomes)} found; "
         f"{sum(o.flagged for o in outcomes)} detected nodes carry a quality flag.",
+        f"- T-prev missed the mesh (near no cluster holding a verified node, so every such "
+        f"cluster was taken) in {sum(o.t_prev_missed for o in outcomes)} of {len(outcomes)} "
+        f"scenes; getting T-prev took {np.median([o.t_prev_ms for o in outcomes]):.0f} ms "
+        "per scene (median), not counted in the perception time.",
         f"- Serpentine order (every other row reversed) saves {travel:.1f}% of the gun travel "
         "between nodes against the paper's order, over all scenes.",
         "",
