@@ -271,14 +271,16 @@ def test_health_and_readiness(make_client):
     }
 
 
-def test_a_full_queue_refuses_new_jobs_with_503(make_client, scan_bytes, scripted):
+def test_a_full_queue_refuses_new_jobs_with_429_and_retry_after(make_client, scan_bytes, scripted):
     scripted.delay_s["predetect"] = 0.5
-    client = make_client(queue_size=1)
+    client = make_client(queue_size=1, retry_after_s=3)
     assert post(client, scan_bytes[".npz"]).status_code == 202  # runs
     assert scripted.entered.wait(5.0)
     assert post(client, scan_bytes[".npz"]).status_code == 202  # waits
     refused = post(client, scan_bytes[".npz"])
-    assert refused.status_code == 503 and refused.headers["retry-after"] == "10"
+    assert refused.status_code == 429 and refused.headers["retry-after"] == "3"
+    assert "1 jobs are already queued" in refused.json()["detail"]
+    assert len(list((client.app.state.runtime.settings.scans_dir).iterdir())) == 2
 
 
 def test_the_openapi_document_lists_the_design_table(client):

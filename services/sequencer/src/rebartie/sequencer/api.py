@@ -1,9 +1,10 @@
 """The job API (DESIGN.md): one short function per endpoint, schemas `JobCreate`,
 `JobPublic`, `JobsPublic`, dependencies as `Annotated` aliases.
 
-Errors are JSON `{"detail": ...}` with a 4xx status: 404 unknown job, 409 a conflicting
-state or idempotency key, 413 too large an upload, 422 a bad scan, params or id, 503 a full
-queue or services that are not ready.
+Errors are JSON `{"detail": ...}` with a 4xx status: 401 a missing or wrong API key (when
+keys are configured, see security.py), 404 unknown job, 409 a conflicting state or
+idempotency key, 413 too large an upload, 422 a bad scan, params or id, 429 a full queue or
+intake (with `Retry-After`); `/readyz` answers 503 while services are missing.
 """
 
 from __future__ import annotations
@@ -28,9 +29,11 @@ from fastapi import (
 )
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ValidationError
 
+from rebartie.sequencer.admission import IntakeBusyError, IntakeGate
 from rebartie.sequencer.jobs import (
     JOB_ID_PATTERN,
     JobError,
@@ -40,6 +43,7 @@ from rebartie.sequencer.jobs import (
     JobTimings,
 )
 from rebartie.sequencer.runtime import QueueFullError, Runtime
+from rebartie.sequencer.security import ApiKeys
 from rebartie.sequencer.store import IdempotencyConflictError, Job
 from rebartie.shared.errors import ScanError
 
@@ -149,6 +153,14 @@ def get_runtime(request: Request) -> Runtime:
 
 
 RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
+
+
+def get_intake(request: Request) -> IntakeGate:
+    """The gate on uploads being checked."""
+    return request.app.state.intake
+
+
+IntakeDep = Annotated[IntakeGate, Depends(get_intake)]
 JobId = Annotated[str, Path(pattern=JOB_ID_PATTERN, description="32 lower-case hex digits")]
 
 
@@ -163,28 +175,48 @@ def get_job(job_id: JobId, runtime: RuntimeDep) -> Job:
 JobDep = Annotated[Job, Depends(get_job)]
 
 
+_bearer = HTTPBearer(auto_error=False, description="an API key (REBARTIE_API_KEYS)")
+
+
+def require_api_key(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """401 unless the request carries an accepted API key (or none is configured)."""
+    keys: ApiKeys = request.app.state.api_keys
+    refusal = keys.refusal(None if credentials is None else credentials.credentials)
+    if refusal is not None:
+        raise HTTPException(401, refusal, {"WWW-Authenticate": "Bearer"})
+
+
+jobs_router = APIRouter(tags=["jobs"], dependencies=[Depends(require_api_key)])
+
+
 # ----------------------------------------------------------------------------- endpoints
 
 
-@router.post("/jobs", status_code=202, response_model=JobPublic, tags=["jobs"])
+@jobs_router.post("/jobs", status_code=202, response_model=JobPublic)
 def create_job(
     scan: Annotated[UploadFile, File(description="the scan: .ply, .pcd, .xyz or .npz")],
     runtime: RuntimeDep,
+    intake: IntakeDep,
     response: Response,
     params: Annotated[str | None, Form(description="JobCreate as JSON")] = None,
     idempotency_key: Annotated[str | None, Header(min_length=1, max_length=255)] = None,
 ) -> JobPublic:
     """Queue a job for an uploaded scan; 202 with the job and its `Location`."""
     job_params = _parse_params(params)
-    data = _read_upload(scan, runtime.settings.max_upload_bytes)
+    retry = {"Retry-After": str(runtime.settings.retry_after_s)}
     try:
-        job, created = runtime.submit(scan.filename or "", data, job_params, idempotency_key)
+        with intake.slot():
+            data = _read_upload(scan, runtime.settings.max_upload_bytes)
+            job, created = runtime.submit(scan.filename or "", data, job_params, idempotency_key)
     except ScanError as error:
         raise HTTPException(422, str(error)) from None
     except IdempotencyConflictError as error:
         raise HTTPException(409, str(error)) from None
-    except QueueFullError as error:
-        raise HTTPException(503, f"{error}; retry later", {"Retry-After": "10"}) from None
+    except (QueueFullError, IntakeBusyError) as error:
+        raise HTTPException(429, f"{error}; retry later", retry) from None
     response.headers["Location"] = f"/jobs/{job.id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
@@ -213,7 +245,7 @@ def _read_upload(upload: UploadFile, limit: int) -> bytes:
     return data
 
 
-@router.get("/jobs", response_model=JobsPublic, tags=["jobs"])
+@jobs_router.get("/jobs", response_model=JobsPublic)
 def list_jobs(
     runtime: RuntimeDep,
     status: JobStatus | None = None,
@@ -225,13 +257,13 @@ def list_jobs(
     return JobsPublic(data=[JobPublic.of(j) for j in jobs], count=count, limit=limit, offset=offset)
 
 
-@router.get("/jobs/{job_id}", response_model=JobPublic, tags=["jobs"])
+@jobs_router.get("/jobs/{job_id}", response_model=JobPublic)
 def read_job(job: JobDep) -> JobPublic:
     """A job: status, timings, result (nodes in tying order) or error."""
     return JobPublic.of(job)
 
 
-@router.post("/jobs/{job_id}/cancel", status_code=202, response_model=JobPublic, tags=["jobs"])
+@jobs_router.post("/jobs/{job_id}/cancel", status_code=202, response_model=JobPublic)
 def cancel_job(job: JobDep, runtime: RuntimeDep) -> JobPublic:
     """Cancel a queued job now, a running one before its next stage; 409 if it has ended."""
     if job.status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
@@ -239,7 +271,7 @@ def cancel_job(job: JobDep, runtime: RuntimeDep) -> JobPublic:
     return JobPublic.of(runtime.runner.cancel(job.id) or job)
 
 
-@router.get("/jobs/{job_id}/events", response_class=EventSourceResponse, tags=["jobs"])
+@jobs_router.get("/jobs/{job_id}/events", response_class=EventSourceResponse)
 async def job_events(
     job: JobDep,
     runtime: RuntimeDep,
@@ -267,11 +299,10 @@ def _has_ended(runtime: Runtime, job_id: str) -> bool:
     return job is None or job.status.final
 
 
-@router.get(
+@jobs_router.get(
     "/jobs/{job_id}/recording",
     response_class=FileResponse,
     responses={200: {"content": {"application/octet-stream": {}}}},
-    tags=["jobs"],
 )
 def job_recording(job: JobDep, runtime: RuntimeDep) -> FileResponse:
     """The job's Rerun recording (`rerun <id>.rrd` replays it); 409 until the job ends."""
@@ -298,3 +329,6 @@ def readyz(runtime: RuntimeDep) -> Readiness | JSONResponse:
     missing = runtime.readiness.missing(required)
     body = Readiness(ready=not missing, services=runtime.readiness.alive(), missing=missing)
     return body if not missing else JSONResponse(body.model_dump(), status_code=503)
+
+
+router.include_router(jobs_router)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -93,6 +94,11 @@ def register_submit(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("submit", help="submit a scan to a running sequencer")
     parser.add_argument("scan", type=Path, help=".ply, .pcd, .xyz or .npz")
     parser.add_argument("--url", default=DEFAULT_URL, help=f"the job API (default {DEFAULT_URL})")
+    parser.add_argument(
+        "--api-key",
+        default=os.environ.get("REBARTIE_API_KEY"),
+        help="bearer token, if the sequencer requires one (default: REBARTIE_API_KEY)",
+    )
     parser.add_argument("--wait", action="store_true", help="follow the job and print its poses")
     parser.add_argument("--params", help="job params as JSON (see POST /jobs in /docs)")
     parser.add_argument("--order", help="tying order, e.g. paper or serpentine")
@@ -133,7 +139,7 @@ def run_submit(args: argparse.Namespace) -> int:
     """Submit; with --wait follow the events and print the plan. 0 if it succeeded."""
     from rebartie.sequencer.client import SequencerClient
 
-    client = SequencerClient(args.url)
+    client = SequencerClient(args.url, api_key=args.api_key)
     try:
         job = client.submit(args.scan, job_params(args), args.idempotency_key)
         say = _stderr if args.json else print

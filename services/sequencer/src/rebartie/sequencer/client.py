@@ -23,11 +23,13 @@ class ApiError(RebartieError):
 
 
 class SequencerClient:
-    """Calls the job API at `url` (e.g. http://127.0.0.1:8000)."""
+    """Calls the job API at `url` (e.g. http://127.0.0.1:8000), with `api_key` as the
+    bearer token when the sequencer requires one."""
 
-    def __init__(self, url: str, timeout_s: float = 30.0) -> None:
+    def __init__(self, url: str, timeout_s: float = 30.0, api_key: str | None = None) -> None:
         self.url = url.rstrip("/")
-        self._http = httpx.Client(base_url=self.url, timeout=timeout_s)
+        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+        self._http = httpx.Client(base_url=self.url, timeout=timeout_s, headers=headers)
 
     def close(self) -> None:
         """Close the connection pool."""

@@ -1,5 +1,6 @@
-"""The FastAPI app of the sequencer, assembled: router, body limit, error handlers, and a
-lifespan that starts the runtime (bus session, store, workers) and closes it."""
+"""The FastAPI app of the sequencer, assembled: router, body limit, error handlers, API keys,
+the intake gate, and a lifespan that starts the runtime (bus session, store, workers) and
+closes it."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from rebartie.sequencer import api
+from rebartie.sequencer.admission import IntakeGate
 from rebartie.sequencer.runtime import Runtime
+from rebartie.sequencer.security import ApiKeys
 from rebartie.sequencer.settings import SequencerSettings
 from rebartie.shared.errors import RebartieError
 
@@ -52,6 +55,8 @@ def create_app(
         lifespan=lifespan,
         max_body_size=settings.max_upload_bytes + FORM_OVERHEAD_BYTES,
     )
+    app.state.api_keys = ApiKeys.from_settings(settings)
+    app.state.intake = IntakeGate(settings.intake_slots, settings.intake_wait_s)
     app.include_router(api.router)
     _add_error_handlers(app, settings)
     return app

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
@@ -76,6 +77,7 @@ class Runtime:
         self.store: JobStore | None = None
         self.events: JobEvents | None = None
         self.runner: JobRunner | None = None
+        self._queue_lock = threading.Lock()  # the queue bound holds under concurrent submits
 
     @classmethod
     def connect(cls, settings: SequencerSettings) -> Runtime:
@@ -127,21 +129,31 @@ class Runtime:
         earlier = self._earlier(idempotency_key, request_hash)
         if earlier is not None:
             return earlier, False
-        if self.store.count(JobStatus.QUEUED) >= self.settings.queue_size:
-            raise QueueFullError(f"{self.settings.queue_size} jobs are already queued")
+        self._check_room()
         job_id = new_job_id()
         path = self.settings.scans_dir / f"{job_id}{Path(filename).suffix.lower()}"
         path.write_bytes(data)
         name = Path(filename).name[:255]
-        job, created = self.store.create(
-            job_id, params, name, str(path), len(scan), idempotency_key, request_hash
-        )
+        with self._queue_lock:
+            try:
+                self._check_room()
+            except QueueFullError:
+                path.unlink(missing_ok=True)
+                raise
+            job, created = self.store.create(
+                job_id, params, name, str(path), len(scan), idempotency_key, request_hash
+            )
         if not created:  # the same key won a race with this request
             path.unlink(missing_ok=True)
             return job, False
         self.events.emit(job.id, "status", status="queued", message=f"{len(scan)} points")
         self.runner.enqueue(job.id)
         return job, True
+
+    def _check_room(self) -> None:
+        """QueueFullError when the queue holds `queue_size` jobs."""
+        if self.store.count(JobStatus.QUEUED) >= self.settings.queue_size:
+            raise QueueFullError(f"{self.settings.queue_size} jobs are already queued")
 
     def _earlier(self, idempotency_key: str | None, request_hash: str) -> Job | None:
         """The job `idempotency_key` already made for this same request, if any."""
