@@ -10,9 +10,9 @@ intake (with `Retry-After`); `/readyz` answers 503 while services are missing.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from datetime import UTC, datetime
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import (
     APIRouter,
@@ -130,6 +130,34 @@ class JobsPublic(BaseModel):
     offset: int
 
 
+class Problem(BaseModel):
+    """A refused request: what was wrong, in words for the operator."""
+
+    detail: str
+
+
+_REFUSALS = {
+    401: "no API key, or a wrong one (only when keys are configured)",
+    404: "no such job",
+    409: "the job's state or the idempotency key conflicts with the request",
+    413: "the upload exceeds the size limit",
+    422: "a bad scan, bad params, or a malformed id, header or query",
+    429: "the queue or the upload intake is full: retry after `Retry-After` seconds",
+}
+_RETRY_AFTER = {"Retry-After": {"description": "seconds", "schema": {"type": "integer"}}}
+
+
+def refusals(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses` for the 4xx `codes`, each a JSON `Problem` (inline, so that it
+    stays JSON on the event-stream and file endpoints too)."""
+    content = {"application/json": {"schema": Problem.model_json_schema()}}
+    return {
+        code: {"description": _REFUSALS[code], "content": content}
+        | ({"headers": _RETRY_AFTER} if code == 429 else {})
+        for code in codes
+    }
+
+
 class Health(BaseModel):
     """The process answers."""
 
@@ -189,13 +217,17 @@ def require_api_key(
         raise HTTPException(401, refusal, {"WWW-Authenticate": "Bearer"})
 
 
-jobs_router = APIRouter(tags=["jobs"], dependencies=[Depends(require_api_key)])
+jobs_router = APIRouter(
+    tags=["jobs"], dependencies=[Depends(require_api_key)], responses=refusals(401, 422)
+)
 
 
 # ----------------------------------------------------------------------------- endpoints
 
 
-@jobs_router.post("/jobs", status_code=202, response_model=JobPublic)
+@jobs_router.post(
+    "/jobs", status_code=202, response_model=JobPublic, responses=refusals(409, 413, 429)
+)
 def create_job(
     scan: Annotated[UploadFile, File(description="the scan: .ply, .pcd, .xyz or .npz")],
     runtime: RuntimeDep,
@@ -230,11 +262,15 @@ def _parse_params(text: str | None) -> JobParams:
     try:
         return JobCreate.model_validate_json(text)
     except ValidationError as error:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in item['loc']) or 'params'}: {item['msg']}"
-            for item in error.errors(include_url=False)[:5]
-        )
+        problems = validation_message(error.errors(include_url=False), "params")
         raise HTTPException(422, f"bad params: {problems}") from None
+
+
+def validation_message(errors: Sequence[Any], whole: str = "request") -> str:
+    """Pydantic's or FastAPI's validation errors as one line: `where: what; ...` (first 5)."""
+    return "; ".join(
+        f"{'.'.join(str(p) for p in item['loc']) or whole}: {item['msg']}" for item in errors[:5]
+    )
 
 
 def _read_upload(upload: UploadFile, limit: int) -> bytes:
@@ -257,13 +293,15 @@ def list_jobs(
     return JobsPublic(data=[JobPublic.of(j) for j in jobs], count=count, limit=limit, offset=offset)
 
 
-@jobs_router.get("/jobs/{job_id}", response_model=JobPublic)
+@jobs_router.get("/jobs/{job_id}", response_model=JobPublic, responses=refusals(404))
 def read_job(job: JobDep) -> JobPublic:
     """A job: status, timings, result (nodes in tying order) or error."""
     return JobPublic.of(job)
 
 
-@jobs_router.post("/jobs/{job_id}/cancel", status_code=202, response_model=JobPublic)
+@jobs_router.post(
+    "/jobs/{job_id}/cancel", status_code=202, response_model=JobPublic, responses=refusals(404, 409)
+)
 def cancel_job(job: JobDep, runtime: RuntimeDep) -> JobPublic:
     """Cancel a queued job now, a running one before its next stage; 409 if it has ended."""
     if job.status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
@@ -271,7 +309,9 @@ def cancel_job(job: JobDep, runtime: RuntimeDep) -> JobPublic:
     return JobPublic.of(runtime.runner.cancel(job.id) or job)
 
 
-@jobs_router.get("/jobs/{job_id}/events", response_class=EventSourceResponse)
+@jobs_router.get(
+    "/jobs/{job_id}/events", response_class=EventSourceResponse, responses=refusals(404)
+)
 async def job_events(
     job: JobDep,
     runtime: RuntimeDep,
@@ -302,7 +342,7 @@ def _has_ended(runtime: Runtime, job_id: str) -> bool:
 @jobs_router.get(
     "/jobs/{job_id}/recording",
     response_class=FileResponse,
-    responses={200: {"content": {"application/octet-stream": {}}}},
+    responses={200: {"content": {"application/octet-stream": {}}}} | refusals(404, 409),
 )
 def job_recording(job: JobDep, runtime: RuntimeDep) -> FileResponse:
     """The job's Rerun recording (`rerun <id>.rrd` replays it); 409 until the job ends."""

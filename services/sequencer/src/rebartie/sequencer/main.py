@@ -10,6 +10,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -63,7 +64,8 @@ def create_app(
 
 
 def _add_error_handlers(app: FastAPI, settings: SequencerSettings) -> None:
-    """Clear messages for too large bodies and user errors; a 500 only for real bugs."""
+    """Clear messages for too large bodies, malformed requests (one line, like every other
+    refusal) and user errors; a 500 only for real bugs."""
 
     async def on_http_error(request: Request, error: StarletteHTTPException):
         if error.status_code == 413 and error.detail == "Content Too Large":
@@ -71,6 +73,9 @@ def _add_error_handlers(app: FastAPI, settings: SequencerSettings) -> None:
             detail = f"the upload exceeds the limit of {limit} bytes (REBARTIE_MAX_UPLOAD_BYTES)"
             return JSONResponse({"detail": detail}, status_code=413)
         return await http_exception_handler(request, error)
+
+    async def on_bad_request(request: Request, error: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": api.validation_message(error.errors())}, status_code=422)
 
     async def on_user_error(request: Request, error: RebartieError) -> JSONResponse:
         return JSONResponse({"detail": str(error)}, status_code=400)
@@ -80,5 +85,6 @@ def _add_error_handlers(app: FastAPI, settings: SequencerSettings) -> None:
         return JSONResponse({"detail": f"internal error: {type(error).__name__}"}, 500)
 
     app.add_exception_handler(StarletteHTTPException, on_http_error)
+    app.add_exception_handler(RequestValidationError, on_bad_request)
     app.add_exception_handler(RebartieError, on_user_error)
     app.add_exception_handler(Exception, on_bug)
