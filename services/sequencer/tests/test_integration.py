@@ -218,7 +218,7 @@ def test_a_service_that_is_down_fails_readyz_and_the_job_at_once(
     host_services, sequencer, scan_file, until
 ):
     host_services(serve=("perception",), alive=("perception",))
-    client = sequencer()
+    client = sequencer(service_wait_s=1.0)
     time.sleep(0.5)  # let the liveliness history arrive: pose_sampler must still be missing
     with pytest.raises(ApiError, match="503") as refused:
         client.ready()
@@ -235,14 +235,28 @@ def test_a_service_that_is_down_fails_readyz_and_the_job_at_once(
 
 
 def test_a_service_that_does_not_answer_fails_the_job_after_its_timeout(
-    host_services, sequencer, scan_file, until
+    host_services, sequencer, scan_file, scripted, until
 ):
-    host_services(serve=("pose_sampler",), alive=BOTH)  # perception shows a token only
+    scripted.delay_s["perception"] = 3.0
+    host_services()
     client = sequencer(perception_timeout_s=1.0)
     until(lambda: ready(client))
     body = final(client, client.submit(scan_file)["id"], until)
     assert (body["error"]["code"], body["error"]["stage"]) == ("service_timeout", "perception")
     assert "within 1 s" in body["error"]["message"]
+
+
+def test_a_token_without_a_queryable_fails_the_job_at_once_as_lost(
+    host_services, sequencer, scan_file, until
+):
+    host_services(serve=("pose_sampler",), alive=BOTH)  # perception shows a token only
+    client = sequencer(perception_timeout_s=30.0, service_wait_s=1.0)
+    until(lambda: ready(client))
+    start = time.monotonic()
+    body = final(client, client.submit(scan_file)["id"], until)
+    assert time.monotonic() - start < 10.0  # not the 30 s timeout
+    assert (body["error"]["code"], body["error"]["stage"]) == ("service_lost", "perception")
+    assert "no instance serves the key" in body["error"]["message"]
 
 
 def test_a_sequencer_killed_mid_job_loses_nothing(

@@ -2,8 +2,12 @@
 
 Calls (DESIGN.md): `rebartie/pose_sampler/sample` (predetect and node models) and
 `rebartie/perception/nodes`, each with its own explicit timeout, payloads from the shared
-codec. A service without a liveliness token fails the job at once instead of waiting for the
-timeout; an error reply becomes a `ServiceError` that names the service and its code.
+codec. A job waits up to `alive_wait_s` for a service without a liveliness token (one that
+is restarting, or the whole stack after a sequencer restart), then fails with
+`service_unavailable` instead of waiting for the query timeout. A query that ends with no
+answer before its timeout means the instance went away mid-query (killed): it is sent once
+more when an instance is back (the stages only read, so this is safe), else the job fails
+with `service_lost`. An error reply becomes a `ServiceError` naming the service and its code.
 Each reply's `timings_ms` gains `bus_encode`, `bus_round_trip` and `bus_decode` (ms), the
 sequencer's side of the bus cost.
 """
@@ -37,6 +41,9 @@ PERCEPTION_KEY = "rebartie/perception/nodes"
 SAMPLE_KEY = "rebartie/pose_sampler/sample"
 
 M = TypeVar("M", bound=Message)
+# a dead instance's liveliness token may go a moment after its query ends: a retry sent at
+# once can be routed to the dead instance and hang for its whole timeout
+LOST_SETTLE_S = 1.0
 
 
 class LivenessWatch:
@@ -46,6 +53,7 @@ class LivenessWatch:
     def __init__(self, session: zenoh.Session) -> None:
         self._alive: dict[str, set[str]] = {}
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
         self._subscriber = session.liveliness().declare_subscriber(
             f"{ALIVE_PREFIX}/**", self._on_sample, history=True
         )
@@ -62,6 +70,7 @@ class LivenessWatch:
                 instances.add(instance)
             else:
                 instances.discard(instance)
+            self._changed.notify_all()
 
     def alive(self) -> dict[str, list[str]]:
         """Every live service with its instances."""
@@ -73,6 +82,11 @@ class LivenessWatch:
         alive = self.alive()
         return [name for name in services if name not in alive]
 
+    def wait_alive(self, service: str, timeout_s: float) -> bool:
+        """Whether `service` has a live instance now or within `timeout_s` seconds."""
+        with self._changed:
+            return self._changed.wait_for(lambda: bool(self._alive.get(service)), timeout_s)
+
     def close(self) -> None:
         """Stop watching."""
         self._subscriber.undeclare()
@@ -80,11 +94,12 @@ class LivenessWatch:
 
 @dataclass(frozen=True)
 class StageTimeouts:
-    """Query timeouts in seconds, per stage."""
+    """Query timeouts in seconds, per stage, and how long to wait for a missing service."""
 
     predetect_s: float = 30.0
     perception_s: float = 60.0
     sampling_s: float = 600.0
+    alive_wait_s: float = 30.0
 
 
 class BusServices:
@@ -124,9 +139,10 @@ class BusServices:
         payload = encode(message)
         sent = time.perf_counter()
         try:
-            answer = request(self._session, key, payload, timeout_s)
+            answer = self._ask(service, key, payload, timeout_s)
         except BusError as error:
-            raise _service_error(error, service, key, timeout_s) from None
+            elapsed = time.perf_counter() - sent
+            raise _service_error(error, service, key, timeout_s, elapsed) from None
         received = time.perf_counter()
         reply = _decoded(answer, expected, service)
         reply.timings_ms.update(
@@ -136,15 +152,36 @@ class BusServices:
         )
         return reply
 
+    def _ask(self, service: str, key: str, payload: bytes, timeout_s: float) -> bytes:
+        """The answer to one query, sent again once if the instance went away mid-query."""
+        start = time.perf_counter()
+        try:
+            return request(self._session, key, payload, timeout_s)
+        except BusError as error:
+            elapsed = time.perf_counter() - start
+            if not _lost(error, elapsed, timeout_s) or self._watch is None:
+                raise
+            log.warning("%s went away after %.1f s of a query; asking again", service, elapsed)
+        time.sleep(LOST_SETTLE_S)
+        if not self._watch.wait_alive(service, self._timeouts.alive_wait_s):
+            raise BusError(f"{service} went away mid-query and did not come back")
+        return request(self._session, key, payload, max(timeout_s - elapsed, 1.0))
+
     def _check_alive(self, service: str) -> None:
-        """Fail at once when no instance of `service` has a liveliness token."""
-        if self._watch is not None and self._watch.missing([service]):
-            raise ServiceError(
-                "service_unavailable",
-                f"the {service} service is not running "
-                f"(no liveliness token under {ALIVE_PREFIX}/{service}/)",
-                service,
-            )
+        """Wait up to `alive_wait_s` for an instance of `service` with a liveliness token."""
+        if self._watch is None or self._watch.wait_alive(service, self._timeouts.alive_wait_s):
+            return
+        raise ServiceError(
+            "service_unavailable",
+            f"the {service} service is not running (no liveliness token under "
+            f"{ALIVE_PREFIX}/{service}/ for {self._timeouts.alive_wait_s:g} s)",
+            service,
+        )
+
+
+def _lost(error: BusError, elapsed_s: float, timeout_s: float) -> bool:
+    """Whether a failed query ended early with no answer: its instance went away."""
+    return error.payload is None and elapsed_s < 0.9 * timeout_s
 
 
 def _decoded(answer: bytes, expected: type[M], service: str) -> M:
@@ -164,14 +201,26 @@ def _from_error_reply(reply: ErrorReply) -> ServiceError:
     return ServiceError(reply.code, f"{reply.service}: {reply.message}", reply.service)
 
 
-def _service_error(error: BusError, service: str, key: str, timeout_s: float) -> ServiceError:
-    """The ServiceError of a failed query: the service's error reply, or a timeout."""
-    payload = getattr(error, "payload", None)
-    if payload is None:
+def _service_error(
+    error: BusError, service: str, key: str, timeout_s: float, elapsed_s: float
+) -> ServiceError:
+    """The ServiceError of a failed query: the service's error reply, a timeout (Zenoh
+    ends a timed-out query with an error reply of its own), or the instance gone."""
+    payload = error.payload
+    if payload is not None:
+        try:
+            return _from_error_reply(decode(payload, ErrorReply))
+        except CodecError:
+            pass
+    if elapsed_s >= 0.9 * timeout_s:
         message = f"no answer from the {service} service on {key} within {timeout_s:g} s"
         return ServiceError("service_timeout", message, service)
-    try:
-        return _from_error_reply(decode(payload, ErrorReply))
-    except CodecError:
-        text = bytes(payload[:200]).decode("utf-8", "replace")
-        return ServiceError("service_error", f"{service} failed: {text}", service)
+    if payload is None:
+        message = (
+            f"the {service} service gave no answer on {key}: the query ended after "
+            f"{elapsed_s:.1f} s, before its {timeout_s:g} s timeout (no instance serves the "
+            f"key, or the one that did died mid-query)"
+        )
+        return ServiceError("service_lost", message, service)
+    text = bytes(payload[:200]).decode("utf-8", "replace")
+    return ServiceError("service_error", f"{service} failed: {text}", service)

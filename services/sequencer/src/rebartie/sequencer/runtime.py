@@ -88,6 +88,7 @@ class Runtime:
             predetect_s=settings.predetect_timeout_s,
             perception_s=settings.perception_timeout_s,
             sampling_s=settings.sampling_timeout_s,
+            alive_wait_s=settings.service_wait_s,
         )
         services = BusServices(session, timeouts, watch)
         return cls(settings, services, watch, EventPublisher(session), [watch.close, session.close])

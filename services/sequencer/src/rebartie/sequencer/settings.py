@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field, PositiveFloat, PositiveInt, SecretStr, field_validator
+from pydantic import Field, NonNegativeFloat, PositiveFloat, PositiveInt, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rebartie.shared.bus import BusSettings
@@ -51,6 +51,9 @@ class SequencerSettings(BaseSettings):
     perception_timeout_s: PositiveFloat = 60.0
     sampling_timeout_s: PositiveFloat = 600.0  # a batch of 36 crops on a busy 2-core CPU
     shutdown_timeout_s: PositiveFloat = 10.0
+    service_wait_s: NonNegativeFloat = Field(
+        30.0, description="a job waits this long for a missing service before failing"
+    )
     services: tuple[str, ...] = REQUIRED_SERVICES
     rerun_connect: str | None = Field(
         None, description="stream each job live to this viewer too, e.g. rerun+http://..."
