@@ -39,8 +39,11 @@ def test_poses_on_crops_of_a_multi_node_scene_are_accurate(sampler, scene_crops)
     assert all(isinstance(e, PoseEstimate) for e in estimates)
     scores = metrics.score_poses(np.stack([e.pose for e in estimates]), truth)
     assert np.median(scores.position_mm) <= 3.0
-    assert np.median(scores.angle_deg) <= 3.0
+    assert np.median(scores.angle_deg) <= 1.0  # refined on the bars
     assert all(0 < e.confidence <= 1 and not e.collides for e in estimates)
+    assert all(e.refined for e in estimates)
+    model = metrics.score_poses(np.stack([e.model_pose for e in estimates]), truth)
+    np.testing.assert_allclose(scores.position_mm, model.position_mm)  # turned, not moved
 
 
 def test_a_rigidly_moved_crop_gives_the_moved_pose(sampler, scene_crops):
@@ -59,7 +62,7 @@ def test_a_rigidly_moved_crop_gives_the_moved_pose(sampler, scene_crops):
 def test_pose_estimate_serialises_as_the_wire_pose(sampler, scene_crops):
     estimate = sampler.sample(scene_crops[0][:1], n_samples=2, seed=1)[0]  # two views
     data = estimate.to_dict()
-    assert set(data) == {"pose", "confidence", "clearance_m", "collides"}
+    assert set(data) == {"pose", "confidence", "clearance_m", "collides", "refined"}
     assert len(data["pose"]["position"]) == 3 and len(data["pose"]["quat_xyzw"]) == 4
     assert data["pose"]["quat_xyzw"][3] >= 0
     assert estimate.samples.shape == (2, 4, 4) and estimate.scores.shape == (2,)

@@ -249,20 +249,22 @@ class SampleRequest(Message):
     """Sample tying poses (`rebartie/pose_sampler/sample`): one per cloud of `clouds`.
 
     `model` "predetect" (the whole scene, for T_prev) or "node" (node crops in one batch);
-    `n_samples` candidate poses per cloud; `seed` for a repeatable run; `clearance_cloud`
-    the points the gun must clear at every pose (None: each cloud itself).
+    `n_samples` candidate poses per cloud (None: the model's own default); `seed` for a
+    repeatable run; `clearance_cloud` the points the gun must clear at every pose (None:
+    each cloud itself).
     """
 
     model: SamplerModel
     clouds: list[Points] = Field(min_length=1, max_length=1024)
     clearance_cloud: Points | None = None
-    n_samples: int = Field(32, ge=1, le=4096)
+    n_samples: int | None = Field(None, ge=1, le=4096)
     seed: int | None = Field(None, ge=0, lt=2**63)
 
 
 class SampledPose(BaseModel):
     """The chosen tying `pose` of one cloud, its candidate `samples (K, 4, 4)` with `scores
-    (K,)`, a `confidence` in [0, 1], the gun's `clearance_m` and whether it `collides`."""
+    (K,)`, a `confidence` in [0, 1], the gun's `clearance_m`, whether it `collides`, and
+    whether the pose was `refined` on the cloud's two bars after sampling."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -272,6 +274,7 @@ class SampledPose(BaseModel):
     confidence: float = Field(ge=0.0, le=1.0)
     clearance_m: FiniteFloat | None = None
     collides: bool = False
+    refined: bool = False
 
     @model_validator(mode="after")
     def _consistent(self) -> SampledPose:

@@ -107,6 +107,7 @@ class SamplingConfig:
     symmetry_order: int = 4  # quarter turns about the approach axis give the same pose
     agree_m: float = 0.004  # two samples agree within these distances
     agree_rad: float = 0.07
+    refine_on_bars: bool = True  # fit the chosen pose to the two bars of its cloud
 
     def __post_init__(self) -> None:
         _positive(self, "n_samples", "views", "n_steps", "step_fraction", "symmetry_order")
@@ -203,6 +204,7 @@ def default_config(name: str) -> SamplerModelConfig:
                 face_away_from_origin=True,
                 agree_m=0.03,
                 agree_rad=0.3,
+                refine_on_bars=False,  # a whole scan: no two bars to fit
             ),
             train=TrainConfig(suite="train-1", steps=800, demos_per_step=4, center_jitter_m=0.0),
         )

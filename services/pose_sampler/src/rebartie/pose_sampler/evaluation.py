@@ -4,7 +4,8 @@ For each scene of each suite the node model runs on node crops, either perceptio
 (`--crops perception`: the whole pipeline, detected nodes matched to the truth within
 1 cm, missed nodes count as failures) or balls around the true centers jittered by
 `--jitter-mm` (`--crops truth`). Baselines show what the model adds: perception's node
-frame used as the pose, and the PCA frame of the crop. Writes `reports/poses.md` and
+frame used as the pose, and the PCA frame of the crop; `model, unrefined` is the model's
+pose before its refinement on the bars. Writes `reports/poses.md` and
 `reports/poses_fig9.png`.
 """
 
@@ -22,7 +23,7 @@ from rebartie.shared import NODE_CROP_RADIUS_M, metrics, se3
 THRESHOLDS = np.round(np.arange(1, 11) / 10, 1)  # T_g from 0.1 to 1
 PAPER_PEAK_RS = {"test-2": 74.50, "test-5": 69.52, "test-8": 79.63}  # Fig. 9 at T_g = 1
 PAPER_ER = 0.6  # "about 0.6 for every threshold"
-METHODS = ("model", "perception frame", "PCA frame")
+METHODS = ("model", "model, unrefined", "perception frame", "PCA frame")
 
 
 @dataclass
@@ -33,6 +34,7 @@ class SuiteResult:
     scores: dict[str, list[metrics.PoseScores]] = field(default_factory=dict)
     node_seconds: list[float] = field(default_factory=list)
     detection: list[metrics.NodeMatch] = field(default_factory=list)
+    refined: list[bool] = field(default_factory=list)  # per model pose: refinement accepted
 
     def add(self, method: str, score: metrics.PoseScores) -> None:
         self.scores.setdefault(method, []).append(score)
@@ -68,6 +70,9 @@ def evaluate_truth_crops(scene, sampler, result: SuiteResult, args, rng) -> None
     result.node_seconds.append((time.perf_counter() - start) / len(crops))
     camera = scene.camera_pose[:3, 3]
     result.add("model", metrics.score_poses(np.stack([e.pose for e in estimates]), truth))
+    unrefined = np.stack([e.model_pose for e in estimates])
+    result.add("model, unrefined", metrics.score_poses(unrefined, truth))
+    result.refined.extend(e.refined for e in estimates)
     pca = np.stack([pca_frame(c, camera) for c in crops])
     result.add("PCA frame", metrics.score_poses(pca, truth))
 
@@ -95,8 +100,10 @@ def evaluate_perception(scene, planner, result: SuiteResult, args) -> None:
                                     seed=args.seed, scenes=[scene.points] * len(nodes))  # fmt: skip
     result.node_seconds.append((time.perf_counter() - start) / len(nodes))
     camera = scene.camera_pose[:3, 3]
+    result.refined.extend(e.refined for e in estimates)
     poses = {
         "model": np.stack([e.pose for e in estimates]),
+        "model, unrefined": np.stack([e.model_pose for e in estimates]),
         "perception frame": np.stack([n.frame for n in nodes]),
         "PCA frame": np.stack([pca_frame(n.crop, camera) for n in nodes]),
     }

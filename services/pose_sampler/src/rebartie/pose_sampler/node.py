@@ -107,6 +107,7 @@ def sampled_pose(estimate: PoseEstimate) -> SampledPose:
         confidence=float(np.clip(estimate.confidence, 0.0, 1.0)),
         clearance_m=clearance if np.isfinite(clearance) else None,  # inf: nothing near
         collides=bool(estimate.collides),
+        refined=bool(estimate.refined),
     )
 
 

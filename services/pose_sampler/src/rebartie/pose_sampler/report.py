@@ -18,7 +18,12 @@ from rebartie.pose_sampler.evaluation import (
 )
 
 FIGURE = "poses_fig9.png"
-COLORS = {"model": "tab:blue", "perception frame": "tab:orange", "PCA frame": "tab:gray"}
+COLORS = {
+    "model": "tab:blue",
+    "model, unrefined": "tab:cyan",
+    "perception frame": "tab:orange",
+    "PCA frame": "tab:gray",
+}
 
 
 def plot_fig9(results: list[SuiteResult], path: Path) -> None:
@@ -116,6 +121,13 @@ def _closing_rows(results: list[SuiteResult]) -> list[str]:
     position = max(s["position_median_mm"] for s in model)
     angle = max(s["angle_median_deg"] for s in model)
     seconds = max(np.mean(r.node_seconds) for r in results if r.node_seconds)
+    refined = [flag for r in results for flag in r.refined]
+    unrefined = [
+        method_summary(r.scores["model, unrefined"])
+        for r in results
+        if "model, unrefined" in r.scores
+    ]
+    raw_angle = max(s["angle_median_deg"] for s in unrefined) if unrefined else float("nan")
     return [
         "## Closing note",
         "",
@@ -124,12 +136,15 @@ def _closing_rows(results: list[SuiteResult]) -> list[str]:
         f"- Median angle error at most 2 degrees: worst suite {angle:.2f} degrees.",
         f"- Latency: {seconds:.2f} s per node in batches of a scene's nodes (goal 0.25 s in "
         "a batch of 16 on 2 idle cores; see `make bench`).",
-        "- What limits accuracy: the samples of one crop settle on several nearby fixed "
-        "points of the learnt field, a few degrees apart (5 mm voxels, a small field of "
-        "16x0e+8x1e+4x2e); the best sample is often within 1.5 degrees but agreement "
-        "ranking does not find it. The tilt of the approach axis carries most of the angle "
-        "error, the turn about it little. Perception's bar fits are more precise on these "
-        "clean synthetic bars; the model needs no fitted geometry.",
+        "- What limits accuracy: the model's samples of one crop settle on several nearby "
+        "fixed points of the learnt field, a few degrees apart (5 mm voxels, a small field "
+        f"of 16x0e+8x1e+4x2e): worst median angle {raw_angle:.2f} degrees before refinement, "
+        "mostly the tilt of the approach axis. The refinement on the bars (each bar's points, "
+        "told apart by the model's pose, fitted with a line; z their normal, x their "
+        "bisector; the position stays the model's) was accepted for "
+        f"{100 * np.mean(refined) if refined else float('nan'):.0f}% of the poses; it is "
+        "refused when it would turn the pose by over 10 degrees (a sample on the wrong "
+        "bars) or a bar has too few points, and those poses keep the model's error.",
         "- What limits speed: 50 Langevin steps (40 annealed, 10 refining) of 8 samples "
         "per node, each reading the field at 11 gun keypoints over about 80 edges; fewer "
         "steps cost accuracy (20 + 6 steps: angle error up by 2 degrees).",

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from rebartie.pose_sampler.bar_refinement import refine_on_bars
 from rebartie.pose_sampler.checkpoint import committed_checkpoint, load_checkpoint
 from rebartie.pose_sampler.clearance import GunClearance
 from rebartie.pose_sampler.configuration import SamplerModelConfig
@@ -34,7 +35,9 @@ class PoseEstimate:
     `pose (4, 4)`; `samples (K, 4, 4)` every Langevin sample; `scores (K,)` their agreement
     (soft count of agreeing samples); `confidence` the fraction of samples that agree with
     the chosen one; `clearance_m` of the gun at the chosen pose; `collides` when every
-    sample's gun cuts through the scene (the best one is returned anyway, flagged).
+    sample's gun cuts through the scene (the best one is returned anyway, flagged);
+    `model_pose` the samples' consensus before the refinement on the bars, `refined`
+    whether that refinement was accepted (`pose` is `model_pose` when not).
     """
 
     pose: np.ndarray
@@ -43,6 +46,8 @@ class PoseEstimate:
     confidence: float
     clearance_m: float
     collides: bool
+    model_pose: np.ndarray | None = None
+    refined: bool = False
 
     def to_dict(self) -> dict:
         """JSON-ready summary: the pose as position and xyzw quaternion, and the checks."""
@@ -52,6 +57,7 @@ class PoseEstimate:
             "confidence": round(self.confidence, 4),
             "clearance_m": round(self.clearance_m, 5),
             "collides": self.collides,
+            "refined": self.refined,
         }
 
 
@@ -102,7 +108,10 @@ class PoseSampler:
             sampling = dataclasses.replace(sampling, n_samples=n_samples)
         samples = self._langevin(clouds, sampling, seed)
         trees = scene_trees(clouds if scenes is None else scenes)
-        return [self._estimate(k, tree, sampling) for k, tree in zip(samples, trees, strict=True)]
+        return [
+            self._estimate(k, cloud, tree, sampling)
+            for k, cloud, tree in zip(samples, clouds, trees, strict=True)
+        ]
 
     def _inputs(self, clouds: list[np.ndarray], views: int, seed: int) -> _Inputs:
         """Each cloud seen from `views` random rotations about its mean, downsampled.
@@ -163,20 +172,25 @@ class PoseSampler:
             poses = facing_away_from_origin(poses)
         return list(poses)
 
-    def _estimate(self, samples: np.ndarray, scene: cKDTree, sampling) -> PoseEstimate:
-        """Rank one cloud's samples; return the best consensus pose whose gun clears the scene."""
+    def _estimate(
+        self, samples: np.ndarray, cloud: np.ndarray, scene: cKDTree, sampling
+    ) -> PoseEstimate:
+        """Rank one cloud's samples; return the best consensus pose, refined on the cloud's
+        bars when the refinement is accepted, whose gun clears the scene."""
         agreement = (sampling.symmetry_order, sampling.agree_m, sampling.agree_rad)
         scores = agreement_scores(samples, *agreement)
         chosen = None
         for index in np.argsort(-scores, kind="stable"):  # usually the first one clears
-            pose = consensus_pose(samples, index, *agreement)
+            model_pose = consensus_pose(samples, index, *agreement)
+            refined = refine_on_bars(model_pose, cloud) if sampling.refine_on_bars else None
+            pose = model_pose if refined is None else refined
             clearance = float(self.clearance.clearance_m(scene, pose[None])[0])
             if chosen is None:
-                chosen = (index, pose, clearance)  # kept, flagged, if no candidate clears
+                chosen = (index, model_pose, pose, clearance)  # kept, flagged, if none clears
             if not self.clearance.collides(clearance):
-                chosen = (index, pose, clearance)
+                chosen = (index, model_pose, pose, clearance)
                 break
-        index, pose, clearance = chosen
+        index, model_pose, pose, clearance = chosen
         return PoseEstimate(
             pose=pose,
             samples=samples,
@@ -184,6 +198,8 @@ class PoseSampler:
             confidence=agreeing_fraction(samples, index, *agreement),
             clearance_m=clearance,
             collides=bool(self.clearance.collides(clearance)),
+            model_pose=model_pose,
+            refined=pose is not model_pose,
         )
 
 

@@ -50,15 +50,16 @@ class JobParams(BaseModel):
     `order` the tying order's name (perception's orders, "paper" by default);
     `camera_to_robot` the scan (camera) frame's pose in the robot frame: when given, every
     returned center, frame and pose is expressed in the robot frame; `n_samples` candidate
-    poses the sampler draws per node; `seed` makes a job repeatable; `up` the scan's up
-    direction; `perception` perception parameters by name (e.g. `bar_diameter_m`).
+    poses the sampler draws per node (None: each model's own default); `seed` makes a job
+    repeatable; `up` the scan's up direction; `perception` perception parameters by name
+    (e.g. `bar_diameter_m`).
     """
 
     model_config = ConfigDict(extra="forbid")
 
     order: str = Field("paper", min_length=1, max_length=64)
     camera_to_robot: Pose | None = None
-    n_samples: int = Field(32, ge=1, le=4096)
+    n_samples: int | None = Field(None, ge=1, le=4096)
     seed: int = Field(0, ge=0, lt=2**63)
     up: Vector3 = (0.0, 0.0, 1.0)
     perception: dict[str, JsonValue] = Field(default_factory=dict)
@@ -84,7 +85,8 @@ class JobError(BaseModel):
 class NodePlan(BaseModel):
     """One node of the tying sequence: its `index` in tying order, `center` (3,) metres,
     perception's PCA `frame`, the tying `pose` (z: the gun's approach), and the evidence:
-    sampler `confidence`, gun `clearance_m`, whether the gun `collides`, perception `flags`."""
+    sampler `confidence`, gun `clearance_m`, whether the gun `collides`, whether the pose
+    was `refined` on the node's bars, perception `flags`."""
 
     index: int
     center: Vector3
@@ -93,6 +95,7 @@ class NodePlan(BaseModel):
     confidence: float
     clearance_m: float | None = None
     collides: bool = False
+    refined: bool = False
     flags: list[str] = Field(default_factory=list)
     crop_points: int
 

@@ -333,6 +333,7 @@ def assemble_result(
             confidence=sampled.confidence,
             clearance_m=sampled.clearance_m,
             collides=sampled.collides,
+            refined=sampled.refined,
             flags=list(node.flags),
             crop_points=len(node.crop),
         )

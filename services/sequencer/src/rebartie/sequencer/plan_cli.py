@@ -27,7 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scans", nargs="+", type=Path, metavar="SCAN")
     parser.add_argument("--json", action="store_true", help="JSON lines (the only output form)")
     parser.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
-    parser.add_argument("--samples", type=int, default=32, help="candidate poses per node")
+    parser.add_argument(
+        "--samples", type=int, help="candidate poses per node (default: the model's own)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--order", default="paper", help="paper, serpentine, or signed axes")
     parser.set_defaults(func=run)
