@@ -37,5 +37,9 @@ format: setup ## apply ruff's formatting and fixes
 bench: setup ## print speed and memory figures of each part
 	@bash scripts/bench.sh
 
+.PHONY: reliability
+reliability: setup ## bad input, faults, security, load on the real stack; prints the figures
+	@bash scripts/reliability.sh
+
 clean: ## remove the venv and generated outputs
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

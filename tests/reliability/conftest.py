@@ -160,6 +160,18 @@ class RealStack:
                 process.kill(signal.SIGTERM)
 
 
+@pytest.fixture
+def new_port() -> Callable[[], int]:
+    """A free loopback port each call."""
+    return free_port
+
+
+@pytest.fixture(scope="session")
+def stack_factory() -> type[RealStack]:
+    """`RealStack(root, **sequencer_env)` for a test that needs a stack of its own."""
+    return RealStack
+
+
 @pytest.fixture(scope="session")
 def real_stack(tmp_path_factory):
     stack = RealStack(tmp_path_factory.mktemp("stack")).start()

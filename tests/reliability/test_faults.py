@@ -41,6 +41,7 @@ def _kill_mid_sampling(stack, good_scan) -> tuple[str, float]:
 def test_the_pose_sampler_killed_mid_job_and_gone_fails_it_with_a_reason(
     stack, good_scan, record_property
 ):
+    record_property("faults_injected", 1)
     job_id, killed_at = _kill_mid_sampling(stack, good_scan)
     body = stack.final(job_id, timeout_s=120)
     failed_after_s = time.monotonic() - killed_at
@@ -55,6 +56,7 @@ def test_the_pose_sampler_killed_mid_job_and_gone_fails_it_with_a_reason(
     assert failed_after_s < stack.sampling_timeout_s  # the wait for a new instance, not the timeout
     stack.restart("pose-sampler")
     assert stack.final(stack.submit(good_scan)["id"])["status"] == "succeeded"
+    record_property("faults_survived", 1)
     record_property("fault_sampler_killed_failed_after_s", round(failed_after_s, 1))
     record_property("fault_sampler_killed_reason", f"{error['code']}: {error['message']}")
 
@@ -62,17 +64,20 @@ def test_the_pose_sampler_killed_mid_job_and_gone_fails_it_with_a_reason(
 def test_the_pose_sampler_killed_mid_job_and_restarted_finishes_it(
     stack, good_scan, record_property
 ):
+    record_property("faults_injected", 1)
     job_id, killed_at = _kill_mid_sampling(stack, good_scan)
     stack.processes["pose-sampler"].start()  # back within the stack's service wait
     body = stack.final(job_id, timeout_s=180)
     assert body["status"] == "succeeded", body
     assert len(body["result"]["nodes"]) == 4
+    record_property("faults_survived", 1)
     record_property(
         "fault_sampler_restarted_job_done_after_s", round(time.monotonic() - killed_at, 1)
     )
 
 
 def test_perception_killed_and_restarted_mid_job(stack, good_scan, record_property):
+    record_property("faults_injected", 2)
     job = stack.submit(good_scan, SLOW)
     _until_stage(stack, job["id"], "predetect")
     stack.processes["perception"].kill(signal.SIGKILL)
@@ -83,10 +88,11 @@ def test_perception_killed_and_restarted_mid_job(stack, good_scan, record_proper
     stack.processes["perception"].kill(signal.SIGTERM)  # a clean restart, between jobs
     stack.restart("perception")
     assert stack.final(stack.submit(good_scan)["id"])["status"] == "succeeded"
-    record_property("fault_perception_restarts_survived", 2)
+    record_property("faults_survived", 2)
 
 
 def test_the_sequencer_killed_with_sigkill_loses_no_job(stack, good_scan, record_property):
+    record_property("faults_injected", 1)
     ids = [stack.submit(good_scan)["id"] for _ in range(4)]
     _until_stage(stack, ids[0], "perception")
     stack.processes["sequencer"].kill(signal.SIGKILL)
@@ -97,5 +103,6 @@ def test_the_sequencer_killed_with_sigkill_loses_no_job(stack, good_scan, record
     assert not lost, f"jobs lost across a SIGKILL: {lost}"
     assert all(end["status"] == "succeeded" for end in ends.values()), ends
     assert ends[ids[0]]["attempts"] == 2  # cut off, then run again
+    record_property("faults_survived", 1)
     record_property("fault_sequencer_sigkill_jobs_in_flight", len(ids))
     record_property("fault_sequencer_sigkill_jobs_lost", len(lost))
