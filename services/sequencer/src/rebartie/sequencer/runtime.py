@@ -96,7 +96,7 @@ class Runtime:
     def start(self) -> None:
         """Open the store, recover from the last run, start the workers."""
         self.settings.scans_dir.mkdir(parents=True, exist_ok=True)
-        self.store = JobStore(self.settings.database_path)
+        self.store = open_store(self.settings)
         self.events = JobEvents(self.store, self._publisher)
         self.runner = JobRunner(self.store, self.services, self.events, self.settings)
         recovery = self.runner.start()
@@ -164,6 +164,16 @@ class Runtime:
         if earlier is not None and earlier.request_hash != request_hash:
             raise IdempotencyConflictError(earlier)
         return earlier
+
+
+def open_store(settings: SequencerSettings) -> JobStore:
+    """The job store the settings name: PostgreSQL at `database_url` (for several
+    sequencers, same interface; needs the `postgres` extra), else SQLite in `data_dir`."""
+    if settings.database_url is None:
+        return JobStore(settings.database_path)
+    from rebartie.sequencer.store_postgres import PostgresJobStore
+
+    return PostgresJobStore(settings.database_url.get_secret_value())  # type: ignore[return-value]
 
 
 def _request_hash(data: bytes, params: JobParams) -> str:

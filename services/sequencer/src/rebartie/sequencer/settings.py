@@ -35,6 +35,9 @@ class SequencerSettings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     data_dir: Path = Field(Path("."), description="jobs.sqlite3, scans/ and recordings/")
+    database_url: SecretStr | None = Field(
+        None, description="postgresql://... : the job store in PostgreSQL (default SQLite)"
+    )
     max_upload_bytes: PositiveInt = 256 * 2**20
     max_points: PositiveInt = 5_000_000
     queue_size: PositiveInt = Field(64, description="queued jobs beyond this are refused (429)")
