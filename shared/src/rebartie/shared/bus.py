@@ -15,6 +15,7 @@ import logging
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Literal
 
 import zenoh
@@ -48,10 +49,14 @@ class BusSettings(BaseModel):
     connect: list[str] = Field(default_factory=list, description="endpoints to dial")
     multicast_scouting: bool = False
     connect_timeout_ms: int = -1  # -1: keep retrying a router that is not up yet
+    config_file: Path | None = Field(
+        default=None,
+        description="a Zenoh JSON5 config (credentials, TLS); the fields above override it",
+    )
 
     def zenoh_config(self) -> zenoh.Config:
-        """The Zenoh configuration these settings describe."""
-        config = zenoh.Config()
+        """The Zenoh configuration these settings describe (on top of `config_file`)."""
+        config = self._base_config()
         config.insert_json5("mode", json.dumps(self.mode))
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         if self.listen:
@@ -61,6 +66,15 @@ class BusSettings(BaseModel):
             config.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
             config.insert_json5("connect/exit_on_failure", json.dumps(False))
         return config
+
+    def _base_config(self) -> zenoh.Config:
+        """The config file's configuration, or Zenoh's defaults; BusError if unreadable."""
+        if self.config_file is None:
+            return zenoh.Config()
+        try:
+            return zenoh.Config.from_file(str(self.config_file))
+        except (zenoh.ZError, OSError) as error:
+            raise BusError(f"cannot load the Zenoh config {self.config_file}: {error}") from None
 
 
 def open_session(settings: BusSettings) -> zenoh.Session:
