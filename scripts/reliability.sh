@@ -17,10 +17,10 @@ $py -m pytest -q -m "not load" \
   services/sequencer/tests/test_integration.py \
   services/sequencer/tests/test_api.py \
   shared/tests/test_scan_io.py shared/tests/test_codec.py \
-  --junitxml "$out/checks.xml" || status=1
+  -o junit_family=xunit1 --junitxml "$out/checks.xml" || status=1
 
 echo "== 2. load: 50 submissions at once against a queue of 16"
-$py -m pytest -q -m load tests/reliability/test_load.py --junitxml "$out/load.xml" || status=1
+$py -m pytest -q -m load tests/reliability/test_load.py -o junit_family=xunit1 --junitxml "$out/load.xml" || status=1
 
 echo "== figures"
 $py scripts/reliability_figures.py "$out/checks.xml" "$out/load.xml" || status=1
