@@ -180,7 +180,9 @@ class SamplerModelConfig:
 def default_config(name: str) -> SamplerModelConfig:
     """The configuration the committed checkpoint of model `name` was trained with."""
     if name == "node":
-        return SamplerModelConfig(name="node")
+        # 4 samples, one per turned view: the refinement on the bars fixes the angle, and
+        # 8 samples gained 0.1 mm of median position error for twice the time
+        return SamplerModelConfig(name="node", sampling=SamplingConfig(n_samples=4))
     if name == "predetect":
         # whole scans: a coarse voxel grid, metre-scale noise, seeds over the scan's box;
         # scans are large, so no point cap (the radius graphs are chunked)
