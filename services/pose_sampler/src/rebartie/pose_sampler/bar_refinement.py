@@ -36,7 +36,7 @@ class BarRefinement:
     core_m: float = 0.02
     tube_m: float = 0.02
     min_points: int = 12
-    max_turn_rad: float = math.radians(10.0)
+    max_turn_rad: float = math.radians(20.0)
     iterations: int = 3
 
 

@@ -143,7 +143,7 @@ def _closing_rows(results: list[SuiteResult]) -> list[str]:
         "told apart by the model's pose, fitted with a line; z their normal, x their "
         "bisector; the position stays the model's) was accepted for "
         f"{100 * np.mean(refined) if refined else float('nan'):.0f}% of the poses; it is "
-        "refused when it would turn the pose by over 10 degrees (a sample on the wrong "
+        "refused when it would turn the pose by over 20 degrees (a sample on the wrong "
         "bars) or a bar has too few points, and those poses keep the model's error.",
         "- What limits speed: 50 Langevin steps (40 annealed, 10 refining) of 8 samples "
         "per node, each reading the field at 11 gun keypoints over about 80 edges; fewer "
