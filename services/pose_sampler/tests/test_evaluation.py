@@ -5,6 +5,7 @@ import argparse
 import numpy as np
 import pytest
 
+from rebartie.pose_sampler.configuration import default_config
 from rebartie.pose_sampler.evaluation import SuiteResult, method_summary, pca_frame
 from rebartie.pose_sampler.report import write_report
 from rebartie.shared import metrics
@@ -39,7 +40,7 @@ def test_report_and_figure_are_written(tmp_path):
     result.node_seconds.append(0.2)
     args = argparse.Namespace(suite="test-2", count=1, crops="truth", jitter_mm=3.0,
                               seed=0, samples=4, out=tmp_path)  # fmt: skip
-    planner = argparse.Namespace(node=argparse.Namespace(config=None))
+    planner = argparse.Namespace(node=argparse.Namespace(config=default_config("node")))
     write_report([result], args, planner)
     text = (tmp_path / "poses.md").read_text()
     assert "| test-2 | model | 100.0% |" in text and "74.50%" in text

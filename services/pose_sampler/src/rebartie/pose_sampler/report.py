@@ -114,7 +114,7 @@ def _context_rows(results: list[SuiteResult], args: argparse.Namespace) -> list[
     return lines
 
 
-def _closing_rows(results: list[SuiteResult]) -> list[str]:
+def _closing_rows(results: list[SuiteResult], sampling) -> list[str]:
     """The issue's targets against what this run measured, and what limits the model."""
     model = [method_summary(r.scores["model"]) for r in results if "model" in r.scores]
     rs = min(s["rs"][-1] for s in model)
@@ -145,9 +145,11 @@ def _closing_rows(results: list[SuiteResult]) -> list[str]:
         f"{100 * np.mean(refined) if refined else float('nan'):.0f}% of the poses; it is "
         "refused when it would turn the pose by over 20 degrees (a sample on the wrong "
         "bars) or a bar has too few points, and those poses keep the model's error.",
-        "- What limits speed: 50 Langevin steps (40 annealed, 10 refining) of 8 samples "
-        "per node, each reading the field at 11 gun keypoints over about 80 edges; fewer "
-        "steps cost accuracy (20 + 6 steps: angle error up by 2 degrees).",
+        f"- What limits speed: {sampling.n_steps + sampling.refine_steps} Langevin steps "
+        f"({sampling.n_steps} annealed, {sampling.refine_steps} refining) of "
+        f"{sampling.n_samples} samples per node, each reading the field at 11 gun keypoints "
+        "over about 50 edges (the coarse scale's 24 centres take most of the time); fewer "
+        "steps cost position accuracy (16 + 4 steps: median position error 1.9-3.0 mm).",
         "- What limits training: about 0.5 s per step on 2 idle cores (5 demonstrations x "
         "16 noisy poses); this machine was shared by several jobs, so wall times are "
         "2 to 5 times that.",
@@ -192,7 +194,7 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
         "",
         *_context_rows(results, args),
         "",
-        *_closing_rows(results),
+        *_closing_rows(results, planner.node.config.sampling),
         "",
     ]
     (out / "poses.md").write_text("\n".join(lines))
