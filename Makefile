@@ -6,10 +6,10 @@ PACKAGES := shared services/perception services/pose_sampler services/sequencer
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= out/demo
 
-.PHONY: help setup demo test lint format bench clean
+.PHONY: help setup demo test lint format bench clean compose-test
 
 help: ## list the targets
-	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 setup: $(STAMP) ## create .venv and install every package (also the system library open3d needs)
 
@@ -33,6 +33,9 @@ lint: setup ## ruff lint and format check, mypy on the shared package
 format: setup ## apply ruff's formatting and fixes
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
+
+compose-test: setup ## build the images, run the compose stack end to end (podman or docker; not in CI)
+	@bash deploy/test-compose.sh
 
 bench: setup ## print speed and memory figures of each part
 	@bash scripts/bench.sh
