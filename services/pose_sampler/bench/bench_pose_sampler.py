@@ -44,17 +44,23 @@ def timed(function, repeats: int) -> float:
 
 
 def bench_device(device: str, crops: list[np.ndarray], scan: np.ndarray, repeats: int) -> None:
-    """Print per-node latency for each batch size, then the pre-detection time."""
+    """Print per-node latency for each batch size, then the pre-detection time; on the
+    CPU with one torch thread and with torch's default (one per core)."""
     sampler = load_sampler("node", device)
     sampler.sample(crops[:2], seed=0)  # warm-up: lazy initialisation, kernels
-    for size in BATCHES:
-        batch = crops[:size]
-        seconds = timed(lambda b=batch: sampler.sample(b, seed=0), repeats)
-        print(f"{device:5s} node model   batch {size:2d}: {seconds:6.2f} s, "
-              f"{seconds / size:.3f} s per node")  # fmt: skip
     predetect = load_sampler("predetect", device)
-    seconds = timed(lambda: predetect.sample([scan], seed=0), repeats)
-    print(f"{device:5s} predetect    whole scan ({len(scan)} points): {seconds:.2f} s")
+    default = torch.get_num_threads()
+    for threads in sorted({1, default}) if device == "cpu" else [default]:
+        torch.set_num_threads(threads)
+        label = f"{device} {threads} thr" if device == "cpu" else device
+        for size in BATCHES:
+            batch = crops[:size]
+            seconds = timed(lambda b=batch: sampler.sample(b, seed=0), repeats)
+            print(f"{label:9s} node model   batch {size:2d}: {seconds:6.2f} s, "
+                  f"{seconds / size:.3f} s per node")  # fmt: skip
+        seconds = timed(lambda: predetect.sample([scan], seed=0), repeats)
+        print(f"{label:9s} predetect    whole scan ({len(scan)} points): {seconds:.2f} s")
+    torch.set_num_threads(default)
     if device == "cuda":
         print(f"cuda  peak GPU memory: {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB")
 

@@ -34,6 +34,13 @@ class PoseSamplerSettings(ServiceSettings):
     """The service's settings: the bus, and where the models run."""
 
     device: str = Field("cpu", description="torch device: cpu, cuda, cuda:1, ...")
+    torch_threads: int | None = Field(
+        None,
+        ge=1,
+        le=256,
+        description="CPU threads per torch op (default: torch's, one per core); 1 is faster "
+        "where other processes share the cores: small ops stop waiting for a busy core",
+    )
 
 
 class SampleService:
@@ -125,6 +132,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     settings = PoseSamplerSettings(**({"device": args.device} if args.device else {}))
+    if settings.torch_threads is not None:
+        import torch  # here: the module itself stays light for in-process callers
+
+        torch.set_num_threads(settings.torch_threads)
     service = SampleService(settings.device)
     service.load()
     serve(settings, SERVICE, KEY, service.answer)
