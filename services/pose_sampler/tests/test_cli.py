@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from rebartie.pose_sampler import load_sampler
 from rebartie.shared.cli import main
 
@@ -25,3 +27,14 @@ def test_plan_and_eval_are_registered():
     assert "train" in help_text and "plan" in help_text
     args = parser.parse_args(["eval", "poses", "--suite", "test-2", "--count", "1"])
     assert args.count == 1 and callable(args.func)
+
+
+def test_torch_threads_come_from_the_environment(monkeypatch):
+    from pydantic import ValidationError
+
+    from rebartie.pose_sampler.node import PoseSamplerSettings
+
+    monkeypatch.setenv("REBARTIE_TORCH_THREADS", "1")
+    assert PoseSamplerSettings().torch_threads == 1
+    with pytest.raises(ValidationError, match="torch_threads"):
+        PoseSamplerSettings(torch_threads=0)
