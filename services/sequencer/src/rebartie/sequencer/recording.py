@@ -205,6 +205,10 @@ class JobRecording(PipelineObserver):
         colliding = [str(node.index) for node, sampled in pairs if sampled.collides]
         if colliding:
             self.text("sampling", f"gun collides at nodes {', '.join(colliding)}", "WARN")
+        unrefined = [str(n.index) for n, p in zip(perception.nodes, poses, strict=True)
+                     if not p.refined]  # fmt: skip
+        refined = f"{len(poses) - len(unrefined)} of {len(poses)} poses refined on their bars"
+        self.text("sampling", refined + (f"; not: {', '.join(unrefined)}" if unrefined else ""))
 
     def planned(self, result: JobResult) -> None:
         # the result may be in the robot frame; the recording stays in the scan frame, so
