@@ -76,6 +76,7 @@ services:
     environment:
       <<: *bus
       REBARTIE_DEVICE: cpu
+      OMP_NUM_THREADS:  # torch threads per sampler, from the shell; unset: one per core
     depends_on: [zenohd]
     restart: unless-stopped
     healthcheck:

@@ -184,5 +184,10 @@ if [ -n "${THROUGHPUT_JOBS:-}" ]; then
     "sequencer concurrency ${SEQUENCER_CONCURRENCY:-1}"
   "$venv/bin/python" deploy/throughput.py "$scan" --url "$api" --jobs "$THROUGHPUT_JOBS" \
     | sed 's/^/    /' || fail "a job of the batch failed"
+  ticks=$(getconf CLK_TCK)
+  for container in $(compose ps -q pose_sampler); do  # which replicas did the work
+    cpu=$("$ENGINE" exec "$container" cat /proc/1/stat | awk -v t="$ticks" '{print ($14 + $15) / t}')
+    say "pose sampler ${container:0:12}: ${cpu} s of CPU"
+  done
 fi
 say "PASS: compose stack up, job planned and recorded, sampler loss reported, recovery planned"

@@ -73,6 +73,12 @@ def main() -> int:
         if ok
         else f"0/{args.jobs} jobs succeeded in {wall_s:.1f} s"
     )
+    for job in jobs.values():
+        if job["status"] != "succeeded":
+            error = job.get("error") or {}
+            print(f"job {job['id']} {job['status']}: {error.get('code')}: {error.get('message')}")
+    if len(jobs) < len(ids):
+        print(f"{len(ids) - len(jobs)} jobs had not ended after {args.timeout:g} s")
     return 0 if len(ok) == args.jobs else 1
 
 
