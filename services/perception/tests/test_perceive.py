@@ -103,6 +103,16 @@ def test_t_prev_picks_the_reference_cluster_and_is_reported(make_grid):
     assert len(result.nodes) == 2
 
 
+def test_a_t_prev_whose_z_lies_in_the_mesh_plane_does_not_orient_the_fits(make_grid):
+    scene = make_grid(rows=1, columns=2, diameter=0.016, seed=10)
+    t_prev = np.eye(4)
+    t_prev[:3, 3] = scene.centers[0]
+    t_prev[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]  # z along -x: in the bars' plane
+    result = perceive(scene.points, t_prev=t_prev)
+    assert len(result.nodes) == 2
+    assert all(node.frame[:3, 2] @ [0.0, 1.0, 0.0] > 0.999 for node in result.nodes)  # 2.6 deg
+
+
 def test_t_prev_on_an_obstacle_falls_back_to_every_node_cluster(make_grid, make_plane):
     scene = make_grid(rows=1, columns=2, diameter=0.016, seed=10)
     box = make_plane((0.6, 1.2, 0.0), (0.0, 1.0, 0.0), 0.2, np.random.default_rng(3))

@@ -47,6 +47,7 @@ from rebartie.shared.se3 import make_transform
 
 FALLBACK_SOURCE = "fallback:node-clusters"  # no T-prev: every cluster holding a verified node
 MISSED_SOURCE = "given:missed-mesh"  # T-prev near no node-holding cluster: fallback used
+TRUSTED_T_PREV_COS = 0.8  # T-prev's z sets the side only within 37 degrees of the normal
 LADDER_DIAMETERS_M = (0.012, 0.02, 0.032)  # tried when the first bar diameter finds no node
 
 
@@ -132,10 +133,12 @@ def perceive(
     """Detect, check, order and crop the rebar nodes of a scan `(N, 3)` (metres).
 
     `t_prev` `(4, 4)`, the pre-detection pose near some node, picks the reference rebar
-    cluster and orients the frames (its z axis points from the gun into the mesh); without
-    it every cluster holding a verified node is rebar and the bars' curvature orients the
-    frames. `up` `(3,)` is the scan's vertical. `order` is `paper`, `serpentine` or three
-    signed axes (see `parse_order`). `colors` are accepted for the API and not used.
+    cluster (every cluster holding a verified node when it misses them) and, when its z
+    (from the gun into the mesh) lies near the mesh normal, the side the frames face;
+    without it every cluster holding a verified node is rebar and the bars' curvature
+    orients the frames. `up` `(3,)` is the scan's vertical. `order` is `paper`,
+    `serpentine` or three signed axes (see `parse_order`). `colors` are accepted for the
+    API and not used.
     """
     del colors  # geometry alone decides; colours vary too much between scans
     timer = StageTimer()
@@ -224,7 +227,7 @@ def _detect(
     """
     with timer("scale"):
         diameter, noise, seen_away = _bar_scale(scan, params, rng)
-    away = seen_away if t_prev is None else t_prev[:3, 2]
+    away = _away(seen_away, t_prev)
     runs = [_detect_at(scan, diameter, noise, params, rng, away, timer)]
     if params.bar_diameter_m is not None:
         return runs[0]
@@ -236,6 +239,18 @@ def _detect(
             if abs(size - diameter) > 0.25 * size:
                 runs.append(_detect_at(scan, size, noise, params, rng, away, timer))
     return max(runs, key=lambda run: sum(c.accepted for c in run.checked))
+
+
+def _away(seen_away: np.ndarray | None, t_prev: np.ndarray | None) -> np.ndarray | None:
+    """The direction from the camera into the mesh `(3,)` the fits use, or None (each fit
+    then reads the side from its bars' curvature): the one the scan's bars show, turned
+    to T-prev's side only when T-prev's z is near it (within 37 degrees). A pre-detected
+    z far off the mesh normal says nothing about the side, and used itself it would slant
+    every fit's depth slab and cut bars off."""
+    if seen_away is None or t_prev is None:
+        return seen_away
+    agreement = float(seen_away @ t_prev[:3, 2])
+    return -seen_away if agreement < -TRUSTED_T_PREV_COS else seen_away
 
 
 def _detect_at(
