@@ -84,7 +84,7 @@ def test_a_job_runs_to_success_with_events_and_a_recording(
 def test_cancelling_a_running_job_stops_it_before_the_next_stage(
     make_runner, submit, store, scripted, until
 ):
-    scripted.delay_s["predetect"] = 0.5
+    scripted.delay_s["predetect"] = 2.0  # the cancel lands inside it, even when busy
     runner = make_runner()
     job_id = submit(runner)
     assert scripted.entered.wait(5.0)
