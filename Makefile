@@ -22,8 +22,10 @@ $(STAMP): constraints.txt requirements-dev.txt $(addsuffix /pyproject.toml,$(PAC
 demo: setup ## run the main job on a generated 16-node scan with obstacles
 	@bash scripts/demo.sh $(DEMO_DIR)
 
+# One thread per torch/OpenMP op: the tests run several processes on few cores, where
+# multi-threaded small ops wait for busy cores (the suite ran several times slower).
 test: setup ## run the test suite
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q
 
 lint: setup ## ruff lint and format check, mypy on the shared package
 	$(VENV)/bin/ruff check .
