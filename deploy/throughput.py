@@ -2,9 +2,9 @@
 
     throughput.py --url http://127.0.0.1:8000 --jobs 8 SCAN
 
-Every job plans the same scan with its own seed. Prints jobs per minute over the batch's
-wall time, the median and longest job latency, and the sampling stage's median time; exits
-1 if a job did not succeed. The sequencer must run jobs concurrently
+Every job plans the same scan with the same seed (the same work). Prints jobs per minute
+over the batch's wall time, the median and longest job latency, and the sampling stage's
+median time; exits 1 if a job did not succeed. The sequencer must run jobs concurrently
 (REBARTIE_CONCURRENCY >= replicas) for more pose samplers to make a difference.
 """
 
@@ -56,11 +56,12 @@ def main() -> int:
     parser.add_argument("scan", type=Path)
     parser.add_argument("--url", default="http://127.0.0.1:8000")
     parser.add_argument("--jobs", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0, help="the seed of every job")
     parser.add_argument("--timeout", type=float, default=3600.0, help="seconds for the batch")
     args = parser.parse_args()
     with httpx.Client(base_url=args.url, timeout=60) as client:
         start = time.monotonic()
-        ids = [submit(client, args.scan, seed) for seed in range(args.jobs)]
+        ids = [submit(client, args.scan, args.seed) for _ in range(args.jobs)]
         jobs = wait_all(client, ids, args.timeout)
         wall_s = time.monotonic() - start
     ok = [job for job in jobs.values() if job["status"] == "succeeded"]

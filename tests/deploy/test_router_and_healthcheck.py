@@ -64,6 +64,31 @@ def test_two_clients_reach_each_other_only_through_the_router(router):
     caller.close()
 
 
+def test_each_query_is_computed_by_one_of_two_replicas(router):
+    sessions = [open_session(client(router)) for _ in range(3)]
+    handled: list[int] = []
+
+    def replica(number: int):
+        def handle(data: bytes) -> bytes:
+            handled.append(number)
+            return str(number).encode()
+
+        return handle
+
+    replicas = [
+        Queryable(session, "rebartie/test/sample", replica(n), lambda e: b"")
+        for n, session in enumerate(sessions[:2])
+    ]
+    time.sleep(0.3)
+    answers = [request(sessions[2], "rebartie/test/sample", b"", timeout_s=5) for _ in range(10)]
+    time.sleep(0.3)  # a second replica's late work would show up here
+    for queryable in replicas:
+        queryable.close()
+    for session in sessions:
+        session.close()
+    assert len(handled) == 10 and {a.decode() for a in answers} <= {"0", "1"}
+
+
 def run_healthcheck(router: str, *args: str) -> subprocess.CompletedProcess:
     env = {
         **os.environ,

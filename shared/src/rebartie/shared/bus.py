@@ -107,7 +107,9 @@ class Queryable:
         self._handler = handler
         self._encode_error = encode_error
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"q:{key}")
-        self._queryable = session.declare_queryable(key, self._on_query)
+        # complete: it answers all of `key`, so a BEST_MATCHING query goes to one replica of
+        # a service; an incomplete one gets every query sent to every replica (all compute)
+        self._queryable = session.declare_queryable(key, self._on_query, complete=True)
         self.key = key
 
     def _on_query(self, query: zenoh.Query) -> None:
