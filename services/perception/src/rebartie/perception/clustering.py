@@ -82,33 +82,15 @@ def reference_counts(
     return counts
 
 
-def select_rebar_clusters(
-    node_clusters: np.ndarray,
-    node_radii: np.ndarray,
-    reference: np.ndarray | None,
-    radius_tolerance: float = 0.3,
-) -> np.ndarray:
-    """Ids of the rebar clusters, given each verified node's cluster and bar radius `(K,)`.
+def rebar_clusters(node_clusters: np.ndarray) -> np.ndarray:
+    """Ids of the rebar clusters: every cluster holding a verified node `(K,)` (-1: none).
 
-    Without a reference (no T-prev) every cluster holding a verified node is rebar. With
-    the reference counts `(C,)` the best-matching cluster is rebar (the paper's choice),
-    and so is every other node-holding cluster whose bars are the reference cluster's size
-    (within `radius_tolerance`): further layers fall into clusters of their own. When
-    T-prev missed the mesh (no cluster near it, or the nearest holds no verified node: an
-    obstacle), the choice falls back to every node-holding cluster.
+    The paper keeps the one cluster nearest T-prev; further layers and bars cut apart by
+    clutter fall into clusters of their own, so that drops them, and a filter keeping only
+    the reference cluster's bar size dropped layers whose noisy fits differ (Test IX: R_s
+    98.1% against 99.9%). The node checks, not the clusters, keep obstacles out.
     """
-    holding = np.unique(node_clusters[node_clusters >= 0])
-    best = reference_cluster(node_clusters, reference)
-    if best is None:
-        return holding
-    own = node_radii[node_clusters == best]
-    size = np.median(own)
-    similar = [
-        c
-        for c in holding
-        if abs(np.median(node_radii[node_clusters == c]) - size) <= radius_tolerance * size
-    ]
-    return np.union1d([best], similar).astype(np.int64)
+    return np.unique(node_clusters[node_clusters >= 0])
 
 
 def reference_cluster(node_clusters: np.ndarray, reference: np.ndarray | None) -> int | None:

@@ -16,9 +16,9 @@ from rebartie.perception.clustering import (
     attach_fragments,
     dbscan_labels,
     drop_small_clusters,
+    rebar_clusters,
     reference_cluster,
     reference_counts,
-    select_rebar_clusters,
 )
 from rebartie.perception.crops import voxel_crops
 from rebartie.perception.frames import node_frame, ordering_frame
@@ -419,7 +419,6 @@ def _rebar_selection(
     node_clusters = (
         cloud_labels[cKDTree(scan.cloud).query(centers)[1]] if len(nodes) else np.zeros(0, int)
     )
-    radii = np.array([np.mean([b.radius for b in n.fit.bars]) if n.fit else 0.0 for n in nodes])
     reference = None
     if t_prev is not None:
         reference = reference_counts(
@@ -429,7 +428,7 @@ def _rebar_selection(
             params.reference_radius_m,
             params.reference_search_m,
         )
-    rebar_ids = select_rebar_clusters(node_clusters, radii, reference)
+    rebar_ids = rebar_clusters(node_clusters)
     keep = np.isin(node_clusters, rebar_ids)
     source = FALLBACK_SOURCE
     if t_prev is not None:

@@ -16,8 +16,11 @@ METHOD_NOTES = [
     "## Method (what differs from the paper)",
     "",
     "- Large flat surfaces (walls, floors, box faces: RANSAC planes whose inliers fill an "
-    "area) are set aside before DBSCAN; every cluster holding a verified node is rebar "
-    "(further layers fall into clusters of their own), with T-prev the reference cluster too.",
+    "area) are set aside before DBSCAN; every cluster holding a verified node is rebar, with "
+    "T-prev too: the paper keeps the one cluster nearest T-prev, which drops further layers "
+    "(they fall into clusters of their own), and keeping only the reference cluster's bar "
+    "size dropped noisy layers (Test IX 98.1%). T-prev's z sets the side the frames face when "
+    "it lies within 37 degrees of the normal the bars show; otherwise their curvature does.",
     "- The orthogonal filter (r_eps, R_res, P_res, random halves, masks M1 and M2) runs on a "
     "bar skeleton (voxels pulled onto the bars' center lines), with lengths in bar diameters "
     "(estimated from the scan, then from the fitted bars); all cross pairs of the two halves.",
