@@ -153,7 +153,7 @@ def perceive(
     detection = _detect(scan, params, rng, t_prev, timer)
     with timer("select"):
         nodes = merge_duplicates(detection.checked, max(2 * detection.diameter, 0.04))
-        rebar_fine, nodes, t_prev_source = _rebar_selection(scan, nodes, t_prev, params)
+        rebar_fine, t_prev_source = _rebar_selection(scan, nodes, t_prev, params)
     with timer("frames"):
         frame = _frame(scan.fine[rebar_fine], nodes, up_axis, detection.away, scan.fine)
     with timer("order"):
@@ -411,31 +411,24 @@ def _consensus_direction(normals: np.ndarray) -> np.ndarray:
 
 def _rebar_selection(
     scan: _Scan, nodes: list[CheckedNode], t_prev: np.ndarray | None, params: PerceptionParams
-) -> tuple[np.ndarray, list[CheckedNode], str]:
-    """Mask `(F,)` of the fine voxels in rebar clusters, the nodes lying in them, and
-    which source chose them (`given`, `given:missed-mesh` or the fallback)."""
-    cloud_labels = scan.fine_labels[scan.clustered]
+) -> tuple[np.ndarray, str]:
+    """Mask `(F,)` of the fine voxels in rebar clusters (those holding a node), and whether
+    T-prev found the mesh (`given`, `given:missed-mesh`) or there was none (the fallback)."""
     centers = np.array([n.center for n in nodes]).reshape(-1, 3)
-    node_clusters = (
-        cloud_labels[cKDTree(scan.cloud).query(centers)[1]] if len(nodes) else np.zeros(0, int)
+    cloud_labels = scan.fine_labels[scan.clustered]
+    node_clusters = cloud_labels[scan.tree.query(centers)[1]] if len(nodes) else np.zeros(0, int)
+    rebar_fine = np.isin(scan.fine_labels, rebar_clusters(node_clusters))
+    if t_prev is None:
+        return rebar_fine, FALLBACK_SOURCE
+    reference = reference_counts(
+        scan.fine,
+        scan.fine_labels,
+        t_prev[:3, 3],
+        params.reference_radius_m,
+        params.reference_search_m,
     )
-    reference = None
-    if t_prev is not None:
-        reference = reference_counts(
-            scan.fine,
-            scan.fine_labels,
-            t_prev[:3, 3],
-            params.reference_radius_m,
-            params.reference_search_m,
-        )
-    rebar_ids = rebar_clusters(node_clusters)
-    keep = np.isin(node_clusters, rebar_ids)
-    source = FALLBACK_SOURCE
-    if t_prev is not None:
-        matched = reference_cluster(node_clusters, reference) is not None
-        source = "given" if matched else MISSED_SOURCE
-    kept = [n for n, k in zip(nodes, keep, strict=True) if k]
-    return np.isin(scan.fine_labels, rebar_ids), kept, source
+    found = reference_cluster(node_clusters, reference) is not None
+    return rebar_fine, "given" if found else MISSED_SOURCE
 
 
 def _frame(
