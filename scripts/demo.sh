@@ -39,7 +39,9 @@ for node in result["nodes"]:
     p, q = node["pose"]["position"], node["pose"]["quat_xyzw"]
     print(f"  {node['index']:2d}  position [{p[0]:+.4f} {p[1]:+.4f} {p[2]:+.4f}] m"
           f"  quat_xyzw [{q[0]:+.3f} {q[1]:+.3f} {q[2]:+.3f} {q[3]:+.3f}]"
-          f"  confidence {node['confidence']:.2f}")
+          f"  confidence {node['confidence']:.2f}"
+          f"{'  on its bars' if node.get('refined') else ''}"
+          f"{', at the center' if node.get('anchored') else ''}")
 PY
 $rebartie score "$out/job.json" "$truth"
 stop_stack

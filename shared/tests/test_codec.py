@@ -96,6 +96,9 @@ def _messages(rng: np.random.Generator) -> list:
             n_samples=16,
             seed=3,
         ),
+        SampleRequest(
+            job_id="j", model="node", clouds=[rng.normal(size=(4, 3))], anchors=np.ones((1, 3))
+        ),
         _sample_reply(rng),
         ErrorReply(job_id="j", code="bad_request", message="no rebar found", service="perception"),
     ]
@@ -365,6 +368,12 @@ def test_array_fields_cast_within_a_kind_and_refuse_across_kinds(rng):
         ),
         (lambda: SampleRequest(job_id="j", model="grasp", clouds=[np.zeros((1, 3))]), "model"),
         (lambda: SampleRequest(job_id="j", model="node", clouds=[]), "clouds"),
+        (
+            lambda: SampleRequest(
+                job_id="j", model="node", clouds=[np.zeros((1, 3))], anchors=np.zeros((2, 3))
+            ),
+            "2 anchors for 1 clouds",
+        ),
         (lambda: _sampled(samples=np.tile(np.diag([1.0, 1, 1, 2]), (2, 1, 1))), "not a rigid"),
         (lambda: _sampled(scores=np.zeros(3)), "3 scores for 2 samples"),
         (lambda: ErrorReply(job_id="j", code="Bad Code", message="", service="x"), "code"),

@@ -8,10 +8,11 @@ import torch
 
 from rebartie.pose_sampler.checkpoint import (
     CheckpointError,
+    committed_checkpoint,
     load_checkpoint,
     read_config,
 )
-from rebartie.pose_sampler.configuration import SamplerModelConfig, default_config
+from rebartie.pose_sampler.configuration import MODEL_NAMES, SamplerModelConfig, default_config
 from rebartie.pose_sampler.graph import pad_clouds
 from rebartie.pose_sampler.sampler import PoseSampler
 from rebartie.pose_sampler.training import suite_demonstrations, train
@@ -85,3 +86,11 @@ def test_config_round_trip_and_unknown_keys():
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match=r"config\.json"):
         load_checkpoint(tmp_path)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_committed_checkpoints_hold_the_default_configuration(name):
+    config, _ = read_config(committed_checkpoint(name))
+    expected = default_config(name)
+    for part in ("model", "diffusion", "data", "sampling", "train"):
+        assert getattr(config, part) == getattr(expected, part), part

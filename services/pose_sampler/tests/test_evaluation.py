@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from rebartie.pose_sampler.configuration import default_config
-from rebartie.pose_sampler.evaluation import SuiteResult, method_summary, pca_frame
+from rebartie.pose_sampler.evaluation import SuiteResult, method_summary, pca_frame, unanchored
 from rebartie.pose_sampler.report import write_report
-from rebartie.shared import metrics
+from rebartie.pose_sampler.sampler import PoseEstimate
+from rebartie.shared import metrics, se3
 
 
 def test_pca_frame_takes_the_flat_direction_away_from_the_camera():
@@ -45,3 +46,14 @@ def test_report_and_figure_are_written(tmp_path):
     text = (tmp_path / "poses.md").read_text()
     assert "| test-2 | model | 100.0% |" in text and "74.50%" in text
     assert (tmp_path / "poses_fig9.png").stat().st_size > 10_000
+
+
+def test_the_not_anchored_pose_keeps_the_turn_at_the_model_tying_point():
+    rng = np.random.default_rng(2)
+    model_pose = se3.make_transform(se3.random_rotation(rng), [0.1, 0.0, 0.5])
+    final = se3.make_transform(se3.random_rotation(rng), [0.102, 0.001, 0.5])  # turned, moved
+    estimate = PoseEstimate(final, np.stack([model_pose]), np.ones(1), 1.0, 0.01, False,
+                            model_pose=model_pose, refined=True, anchored=True)  # fmt: skip
+    pose = unanchored(estimate)
+    np.testing.assert_allclose(pose[:3, :3], final[:3, :3])
+    np.testing.assert_allclose(pose[:3, 3], model_pose[:3, 3])

@@ -10,6 +10,7 @@ import pytest
 
 from rebartie.pose_sampler import PoseEstimate, load_sampler
 from rebartie.pose_sampler.preprocess import CloudError
+from rebartie.pose_sampler.sampler import anchored_pose
 from rebartie.shared import NODE_CROP_RADIUS_M, metrics, se3
 from rebartie.shared.scene import LABEL_REBAR, generate_scene
 from rebartie.shared.scene.suites import suite_specs
@@ -62,7 +63,7 @@ def test_a_rigidly_moved_crop_gives_the_moved_pose(sampler, scene_crops):
 def test_pose_estimate_serialises_as_the_wire_pose(sampler, scene_crops):
     estimate = sampler.sample(scene_crops[0][:1], n_samples=2, seed=1)[0]  # two views
     data = estimate.to_dict()
-    assert set(data) == {"pose", "confidence", "clearance_m", "collides", "refined"}
+    assert set(data) == {"pose", "confidence", "clearance_m", "collides", "refined", "anchored"}
     assert len(data["pose"]["position"]) == 3 and len(data["pose"]["quat_xyzw"]) == 4
     assert data["pose"]["quat_xyzw"][3] >= 0
     assert estimate.samples.shape == (2, 4, 4) and estimate.scores.shape == (2,)
@@ -74,3 +75,43 @@ def test_bad_clouds_are_refused(sampler):
     with pytest.raises(CloudError, match="no finite points"):
         sampler.sample([np.full((4, 3), np.nan)])
     assert sampler.sample([]) == []
+
+
+def test_given_node_centers_become_the_tying_points(sampler, scene_crops):
+    crops, truth, points = scene_crops
+    centers = truth[:, :3, 3] + 0.0001  # perception's centers: a tenth of a millimetre off
+    estimates = sampler.sample(crops, seed=0, scenes=[points] * len(crops), anchors=centers)
+    assert all(e.anchored for e in estimates)
+    np.testing.assert_allclose(np.stack([e.pose[:3, 3] for e in estimates]), centers)
+    free = sampler.sample(crops, seed=0, scenes=[points] * len(crops))
+    assert not any(e.anchored for e in free)
+    for anchored, own in zip(estimates, free, strict=True):  # same samples, same turn
+        np.testing.assert_allclose(anchored.pose[:3, :3], own.pose[:3, :3])
+        np.testing.assert_allclose(anchored.model_pose, own.model_pose)
+
+
+def test_a_center_far_from_the_model_tying_point_is_not_taken(sampler, scene_crops):
+    crops, truth, _ = scene_crops
+    far = truth[:1, :3, 3] + [0.0, 0.0, 0.05]  # 5 cm off: another node, or none
+    estimate = sampler.sample(crops[:1], seed=0, anchors=far)[0]
+    assert not estimate.anchored
+    np.testing.assert_allclose(estimate.pose[:3, 3], estimate.model_pose[:3, 3])
+
+
+def test_anchoring_moves_only_within_the_gate():
+    pose = se3.make_transform(se3.random_rotation(np.random.default_rng(1)), [0.1, 0.2, 0.3])
+    near, far = np.array([0.105, 0.2, 0.3]), np.array([0.12, 0.2, 0.3])
+    moved = anchored_pose(pose, near, 0.01)
+    np.testing.assert_allclose(moved[:3, 3], near)
+    np.testing.assert_allclose(moved[:3, :3], pose[:3, :3])
+    assert anchored_pose(pose, far, 0.01) is pose
+    assert anchored_pose(pose, near, None) is pose  # anchoring off
+    assert anchored_pose(pose, None, 0.01) is pose
+
+
+def test_bad_anchors_are_refused(sampler, scene_crops):
+    crops = scene_crops[0][:2]
+    with pytest.raises(ValueError, match=r"expected \(2, 3\), one per cloud"):
+        sampler.sample(crops, anchors=np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        sampler.sample(crops, anchors=np.full((2, 3), np.nan))

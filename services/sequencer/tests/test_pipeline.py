@@ -70,6 +70,8 @@ def test_a_job_flows_predetect_perception_sampling_with_the_right_messages(scrip
     sampling = scripted.requests["sampling"]
     assert sampling.model == "node" and len(sampling.clouds) == 6  # all crops, one batch
     assert sampling.n_samples == 8 and sampling.seed == 3
+    # each crop goes with its node's center (the result's centers are perception's here)
+    np.testing.assert_allclose(sampling.anchors, [node.center for node in result.nodes])
     assert [node.index for node in result.nodes] == list(range(6))
     for node, crop in zip(result.nodes, sampling.clouds, strict=True):
         np.testing.assert_allclose(node.pose.position, crop.mean(axis=0), atol=1e-12)

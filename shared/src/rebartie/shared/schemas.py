@@ -251,20 +251,29 @@ class SampleRequest(Message):
     `model` "predetect" (the whole scene, for T_prev) or "node" (node crops in one batch);
     `n_samples` candidate poses per cloud (None: the model's own default); `seed` for a
     repeatable run; `clearance_cloud` the points the gun must clear at every pose (None:
-    each cloud itself).
+    each cloud itself); `anchors (B, 3)` each cloud's node center as perception measured it
+    (the tying point moves there when the model agrees; None: the model's own).
     """
 
     model: SamplerModel
     clouds: list[Points] = Field(min_length=1, max_length=1024)
     clearance_cloud: Points | None = None
+    anchors: Points | None = None
     n_samples: int | None = Field(None, ge=1, le=4096)
     seed: int | None = Field(None, ge=0, lt=2**63)
+
+    @model_validator(mode="after")
+    def _one_anchor_per_cloud(self) -> SampleRequest:
+        if self.anchors is not None and len(self.anchors) != len(self.clouds):
+            raise ValueError(f"{len(self.anchors)} anchors for {len(self.clouds)} clouds")
+        return self
 
 
 class SampledPose(BaseModel):
     """The chosen tying `pose` of one cloud, its candidate `samples (K, 4, 4)` with `scores
-    (K,)`, a `confidence` in [0, 1], the gun's `clearance_m`, whether it `collides`, and
-    whether the pose was `refined` on the cloud's two bars after sampling."""
+    (K,)`, a `confidence` in [0, 1], the gun's `clearance_m`, whether it `collides`,
+    whether the pose was `refined` on the cloud's two bars after sampling, and whether its
+    tying point was `anchored` on the given node center."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -275,6 +284,7 @@ class SampledPose(BaseModel):
     clearance_m: FiniteFloat | None = None
     collides: bool = False
     refined: bool = False
+    anchored: bool = False
 
     @model_validator(mode="after")
     def _consistent(self) -> SampledPose:

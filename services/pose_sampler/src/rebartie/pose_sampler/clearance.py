@@ -33,7 +33,9 @@ class GunClearance:
         out = np.empty(len(poses))
         for i, pose in enumerate(poses):
             placed = se3.transform_points(pose, self.gun)
-            distances, _ = scene.query(placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M)
+            distances, _ = scene.query(
+                placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M, workers=-1
+            )
             out[i] = distances[:, -1].min()
         return np.minimum(out, CLEARANCE_CAP_M)
 

@@ -16,22 +16,27 @@ from rebartie.shared import NODE_CROP_RADIUS_M
 MODEL_NAMES = ("node", "predetect")
 
 
-def gun_keypoints(reach_m: float, behind_m: float, body_m: float) -> tuple:
+def gun_keypoints(reach_m: float, behind_m: float, body_m: float, between: bool = True) -> tuple:
     """Static query points of the tying gun in its frame, `reach_m` out in the bars' plane.
 
     Origin at the tying point, +z the approach, the bars along the diagonals x = +-y: the
-    tying point, four points on the bars' lines and four between them (lever arms for
-    turns), one `behind_m` behind the node where the jaws close, one `body_m` towards the
-    body. Their features are learnt, as in the original's pick model.
+    tying point, four points on the bars' lines and (if `between`) four between them,
+    one `behind_m` behind the node where the jaws close, one `body_m` towards the body.
+    The points on the bars are the lever arms for turns. Their features are learnt, as in
+    the original's pick model.
     """
     d = reach_m / 2**0.5
-    plane = [(d, d), (-d, -d), (d, -d), (-d, d), (reach_m, 0), (-reach_m, 0), (0, reach_m)]
-    plane.append((0, -reach_m))
+    plane = [(d, d), (-d, -d), (d, -d), (-d, d)]
+    if between:
+        plane += [(reach_m, 0), (-reach_m, 0), (0, reach_m), (0, -reach_m)]
     points = [(0.0, 0.0, 0.0)] + [(x, y, 0.0) for x, y in plane]
     return (*points, (0.0, 0.0, behind_m), (0.0, 0.0, -body_m))
 
 
-GUN_KEYPOINTS_M = gun_keypoints(0.03, 0.02, 0.025)
+# the node model reads its field at 7 points: each is read at every Langevin step of
+# every sample, and the 11-point gun with 16x0e+8x1e+4x2e features was 1.7x slower for
+# the same accuracy once the pose is refined on the bars and anchored on the center
+GUN_KEYPOINTS_M = gun_keypoints(0.03, 0.02, 0.025, between=False)
 
 
 def _positive(owner: object, *names: str) -> None:
@@ -47,8 +52,8 @@ class ModelConfig:
     """The score model: irreps, graph radii (metres) and the static gun keypoints."""
 
     length_unit_m: float = 0.01  # the model computes in centimetres
-    irreps_hidden: str = "16x0e+8x1e+4x2e"
-    irreps_key: str = "16x0e+8x1e+4x2e"
+    irreps_hidden: str = "8x0e+4x1e+2x2e"
+    irreps_key: str = "8x0e+4x1e+2x2e"
     sh_lmax: int = 2
     radial_basis: int = 8
     radial_hidden: int = 32
@@ -58,7 +63,7 @@ class ModelConfig:
     scene_neighbors: float = 16.0  # typical neighbour count: message sums are divided by sqrt
     fine_radius_m: float = 0.02
     fine_neighbors: float = 24.0
-    coarse_points: int = 24
+    coarse_points: int = 16
     coarse_pool_radius_m: float = 0.03
     coarse_radius_m: float = 0.15
     coarse_neighbors: float = 16.0
@@ -108,10 +113,14 @@ class SamplingConfig:
     agree_m: float = 0.004  # two samples agree within these distances
     agree_rad: float = 0.07
     refine_on_bars: bool = True  # fit the chosen pose to the two bars of its cloud
+    # a given node center replaces the model's tying point within this distance (None: off)
+    anchor_m: float | None = 0.01
 
     def __post_init__(self) -> None:
         _positive(self, "n_samples", "views", "n_steps", "step_fraction", "symmetry_order")
         _positive(self, "agree_m", "agree_rad")
+        if self.anchor_m is not None:
+            _positive(self, "anchor_m")
         if self.refine_steps < 0 or self.temperature < 0:
             raise ValueError("SamplingConfig.refine_steps and temperature must be >= 0")
         if self.seed_region not in ("gaussian", "box"):
@@ -180,16 +189,26 @@ class SamplerModelConfig:
 def default_config(name: str) -> SamplerModelConfig:
     """The configuration the committed checkpoint of model `name` was trained with."""
     if name == "node":
-        # 4 samples, one per turned view: the refinement on the bars fixes the angle, and
-        # 8 samples gained 0.1 mm of median position error for twice the time
-        return SamplerModelConfig(name="node", sampling=SamplingConfig(n_samples=4))
+        # 4 samples over 2 turned views, 20 annealed + 10 refining steps: the refinement
+        # on the bars sets the angle and perception's center the tying point, so the
+        # model only has to land on the right node, the right side, within 20 degrees;
+        # 4 views and 40 + 10 steps took 1.6x the time for the same R_s
+        return SamplerModelConfig(
+            name="node",
+            sampling=SamplingConfig(n_samples=4, views=2, n_steps=20, refine_steps=10),
+            train=TrainConfig(steps=3000),
+        )
     if name == "predetect":
         # whole scans: a coarse voxel grid, metre-scale noise, seeds over the scan's box;
-        # at most 3000 points, one view and 8 samples: as close to the nodes as 8000
-        # points, 4 views and 16 samples on 9 test scenes (median 5 cm vs 11 cm), 3x faster
+        # at most 3000 points, one view and 4 samples. 8000 points, 4 views, 16 samples
+        # were no closer to the nodes on 9 test scenes (median 11 cm vs 5 cm) for 4x the
+        # time; 8 samples on 30 test scenes: median 4.7 vs 6.2 cm, p90 56 vs 25 cm, every
+        # node found by perception either way, for 1.3x the time
         return SamplerModelConfig(
             name="predetect",
             model=ModelConfig(
+                irreps_hidden="16x0e+8x1e+4x2e",
+                irreps_key="16x0e+8x1e+4x2e",
                 keypoints_m=gun_keypoints(0.06, 0.04, 0.05),
                 scene_radius_m=0.06,
                 scene_neighbors=12.0,
@@ -202,13 +221,14 @@ def default_config(name: str) -> SamplerModelConfig:
             diffusion=DiffusionSchedule(angular_scale=2.0, linear_scale_m=0.2, t_min=0.005),
             data=DataConfig(voxel_m=0.025, max_points=3000, crop_radius_m=None),
             sampling=SamplingConfig(
-                n_samples=8,
+                n_samples=4,
                 views=1,
                 seed_region="box",
                 face_away_from_origin=True,
                 agree_m=0.03,
                 agree_rad=0.3,
                 refine_on_bars=False,  # a whole scan: no two bars to fit
+                anchor_m=None,  # nor one node center
             ),
             train=TrainConfig(suite="train-1", steps=800, demos_per_step=4, center_jitter_m=0.0),
         )

@@ -5,7 +5,9 @@ For each scene of each suite the node model runs on node crops, either perceptio
 1 cm, missed nodes count as failures) or balls around the true centers jittered by
 `--jitter-mm` (`--crops truth`). Baselines show what the model adds: perception's node
 frame used as the pose, and the PCA frame of the crop; `model, unrefined` is the model's
-pose before its refinement on the bars. Writes `reports/poses.md` and
+pose before its refinement on the bars, `model, not anchored` its refined pose at its own
+tying point (on perception's crops the tying point moves to perception's node center
+when the model's lies within the anchoring gate). Writes `reports/poses.md` and
 `reports/poses_fig9.png`.
 """
 
@@ -23,7 +25,7 @@ from rebartie.shared import NODE_CROP_RADIUS_M, metrics, se3
 THRESHOLDS = np.round(np.arange(1, 11) / 10, 1)  # T_g from 0.1 to 1
 PAPER_PEAK_RS = {"test-2": 74.50, "test-5": 69.52, "test-8": 79.63}  # Fig. 9 at T_g = 1
 PAPER_ER = 0.6  # "about 0.6 for every threshold"
-METHODS = ("model", "model, unrefined", "perception frame", "PCA frame")
+METHODS = ("model", "model, not anchored", "model, unrefined", "perception frame", "PCA frame")
 
 
 @dataclass
@@ -35,9 +37,18 @@ class SuiteResult:
     node_seconds: list[float] = field(default_factory=list)
     detection: list[metrics.NodeMatch] = field(default_factory=list)
     refined: list[bool] = field(default_factory=list)  # per model pose: refinement accepted
+    anchored: list[bool] = field(default_factory=list)  # per model pose: on the node center
 
     def add(self, method: str, score: metrics.PoseScores) -> None:
         self.scores.setdefault(method, []).append(score)
+
+
+def unanchored(estimate) -> np.ndarray:
+    """The estimate's pose `(4, 4)` at the model's own tying point (the refinement on the
+    bars turns a pose about it, so that is the consensus pose's position)."""
+    pose = estimate.pose.copy()
+    pose[:3, 3] = estimate.model_pose[:3, 3]
+    return pose
 
 
 def pca_frame(crop: np.ndarray, camera: np.ndarray) -> np.ndarray:
@@ -96,13 +107,20 @@ def evaluate_perception(scene, planner, result: SuiteResult, args) -> None:
                                                    n_nodes=len(truth)))  # fmt: skip
         return
     start = time.perf_counter()
-    estimates = planner.node.sample([n.crop for n in nodes], n_samples=args.samples,
-                                    seed=args.seed, scenes=[scene.points] * len(nodes))  # fmt: skip
+    estimates = planner.node.sample(
+        [n.crop for n in nodes],
+        n_samples=args.samples,
+        seed=args.seed,
+        scenes=[scene.points] * len(nodes),
+        anchors=np.array([n.center for n in nodes]),
+    )
     result.node_seconds.append((time.perf_counter() - start) / len(nodes))
     camera = scene.camera_pose[:3, 3]
     result.refined.extend(e.refined for e in estimates)
+    result.anchored.extend(e.anchored for e in estimates)
     poses = {
         "model": np.stack([e.pose for e in estimates]),
+        "model, not anchored": np.stack([unanchored(e) for e in estimates]),
         "model, unrefined": np.stack([e.model_pose for e in estimates]),
         "perception frame": np.stack([n.frame for n in nodes]),
         "PCA frame": np.stack([pca_frame(n.crop, camera) for n in nodes]),

@@ -94,7 +94,11 @@ class SampleService:
         sampler = self.sampler(request.model, request.job_id)
         with self._lock:
             estimates = sampler.sample(
-                clouds, n_samples=request.n_samples, seed=request.seed or 0, scenes=scenes
+                clouds,
+                n_samples=request.n_samples,
+                seed=request.seed or 0,
+                scenes=scenes,
+                anchors=request.anchors,
             )
         return SampleReply(
             job_id=request.job_id,
@@ -115,6 +119,7 @@ def sampled_pose(estimate: PoseEstimate) -> SampledPose:
         clearance_m=clearance if np.isfinite(clearance) else None,  # inf: nothing near
         collides=bool(estimate.collides),
         refined=bool(estimate.refined),
+        anchored=bool(estimate.anchored),
     )
 
 

@@ -20,6 +20,7 @@ from rebartie.pose_sampler.evaluation import (
 FIGURE = "poses_fig9.png"
 COLORS = {
     "model": "tab:blue",
+    "model, not anchored": "tab:purple",
     "model, unrefined": "tab:cyan",
     "perception frame": "tab:orange",
     "PCA frame": "tab:gray",
@@ -114,8 +115,9 @@ def _context_rows(results: list[SuiteResult], args: argparse.Namespace) -> list[
     return lines
 
 
-def _closing_rows(results: list[SuiteResult], sampling) -> list[str]:
+def _closing_rows(results: list[SuiteResult], config) -> list[str]:
     """The issue's targets against what this run measured, and what limits the model."""
+    sampling, model_config = config.sampling, config.model
     model = [method_summary(r.scores["model"]) for r in results if "model" in r.scores]
     rs = min(s["rs"][-1] for s in model)
     position = max(s["position_median_mm"] for s in model)
@@ -128,6 +130,10 @@ def _closing_rows(results: list[SuiteResult], sampling) -> list[str]:
         if "model, unrefined" in r.scores
     ]
     raw_angle = max(s["angle_median_deg"] for s in unrefined) if unrefined else float("nan")
+    anchored = [flag for r in results for flag in r.anchored]
+    free = [method_summary(r.scores["model, not anchored"])
+            for r in results if "model, not anchored" in r.scores]  # fmt: skip
+    free_position = max(s["position_median_mm"] for s in free) if free else float("nan")
     return [
         "## Closing note",
         "",
@@ -138,18 +144,26 @@ def _closing_rows(results: list[SuiteResult], sampling) -> list[str]:
         "a batch of 16 on 2 idle cores; see `make bench`).",
         "- What limits accuracy: the model's samples of one crop settle on several nearby "
         "fixed points of the learnt field, a few degrees apart (5 mm voxels, a small field "
-        f"of 16x0e+8x1e+4x2e): worst median angle {raw_angle:.2f} degrees before refinement, "
+        f"of {model_config.irreps_hidden}): worst median angle {raw_angle:.2f} degrees "
+        "before refinement, "
         "mostly the tilt of the approach axis. The refinement on the bars (each bar's points, "
         "told apart by the model's pose, fitted with a line; z their normal, x their "
         "bisector; the position stays the model's) was accepted for "
         f"{100 * np.mean(refined) if refined else float('nan'):.0f}% of the poses; it is "
         "refused when it would turn the pose by over 20 degrees (a sample on the wrong "
         "bars) or a bar has too few points, and those poses keep the model's error.",
+        "- The tying point: perception fits both bars' axes and finds each crossing's "
+        "center to about 0.1 mm; the model's own tying point scatters by millimetres "
+        f"(worst suite median {free_position:.2f} mm, `model, not anchored`). The pose is "
+        "moved onto perception's center when the model's lies within "
+        f"{1000 * (sampling.anchor_m or 0):.0f} mm of it, which held for "
+        f"{100 * np.mean(anchored) if anchored else float('nan'):.0f}% of the poses; a "
+        "model farther away keeps its own (it tied another node, or none).",
         f"- What limits speed: {sampling.n_steps + sampling.refine_steps} Langevin steps "
         f"({sampling.n_steps} annealed, {sampling.refine_steps} refining) of "
-        f"{sampling.n_samples} samples per node, each reading the field at 11 gun keypoints "
-        "over about 50 edges (the coarse scale's 24 centres take most of the time); fewer "
-        "steps cost position accuracy (16 + 4 steps: median position error 1.9-3.0 mm).",
+        f"{sampling.n_samples} samples per node over {sampling.views} turned views of the "
+        f"crop, each reading the field at {len(model_config.keypoints_m)} gun keypoints "
+        "over about 40 edges each; the scene encoder runs once per view.",
         "- What limits training: about 0.5 s per step on 2 idle cores (5 demonstrations x "
         "16 noisy poses); this machine was shared by several jobs, so wall times are "
         "2 to 5 times that.",
@@ -194,7 +208,7 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
         "",
         *_context_rows(results, args),
         "",
-        *_closing_rows(results, planner.node.config.sampling),
+        *_closing_rows(results, planner.node.config),
         "",
     ]
     (out / "poses.md").write_text("\n".join(lines))

@@ -2,8 +2,10 @@
 
 `load_sampler("node")` loads the committed checkpoint; `PoseSampler.sample(crops)` runs
 annealed Langevin dynamics for `n_samples` seeds per cloud in one batch, ranks the
-samples by agreement, skips those whose gun would cut through the scene, and returns
-a `PoseEstimate` per cloud. All poses are `(4, 4)` float64 in the clouds' frame, metres.
+samples by agreement, turns the chosen pose onto the crop's bars, puts its tying point
+on the node's measured center when one is given and the model agrees with it, skips
+poses whose gun would cut through the scene, and returns a `PoseEstimate` per cloud.
+All poses are `(4, 4)` float64 in the clouds' frame, metres.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ class PoseEstimate:
     the chosen one; `clearance_m` of the gun at the chosen pose; `collides` when every
     sample's gun cuts through the scene (the best one is returned anyway, flagged);
     `model_pose` the samples' consensus before the refinement on the bars, `refined`
-    whether that refinement was accepted (`pose` is `model_pose` when not).
+    whether that refinement was accepted (`pose` is `model_pose` when not); `anchored`
+    whether the tying point was moved onto the given node center (else it is the model's).
     """
 
     pose: np.ndarray
@@ -48,6 +51,7 @@ class PoseEstimate:
     collides: bool
     model_pose: np.ndarray | None = None
     refined: bool = False
+    anchored: bool = False
 
     def to_dict(self) -> dict:
         """JSON-ready summary: the pose as position and xyzw quaternion, and the checks."""
@@ -58,6 +62,7 @@ class PoseEstimate:
             "clearance_m": round(self.clearance_m, 5),
             "collides": self.collides,
             "refined": self.refined,
+            "anchored": self.anchored,
         }
 
 
@@ -94,23 +99,27 @@ class PoseSampler:
         n_samples: int | None = None,
         seed: int = 0,
         scenes: list[np.ndarray] | None = None,
+        anchors: np.ndarray | None = None,
     ) -> list[PoseEstimate]:
         """One `PoseEstimate` per cloud `(N_i, 3)` (metres); deterministic for a seed.
 
         `scenes[i]` `(M_i, 3)` are the points the gun must clear at cloud i's pose (default:
         the cloud itself); pass the whole scan to check the gun against everything.
+        `anchors (B, 3)`: each cloud's node center as measured by perception; the tying
+        point moves there when the model's lies within `sampling.anchor_m` of it.
         """
         if not clouds:
             return []
         clouds = [checked_cloud(c, f"cloud {i}") for i, c in enumerate(clouds)]
+        centers = checked_anchors(anchors, len(clouds))
         sampling = self.config.sampling
         if n_samples is not None:
             sampling = dataclasses.replace(sampling, n_samples=n_samples)
         samples = self._langevin(clouds, sampling, seed)
         trees = scene_trees(clouds if scenes is None else scenes)
         return [
-            self._estimate(k, cloud, tree, sampling)
-            for k, cloud, tree in zip(samples, clouds, trees, strict=True)
+            self._estimate(k, cloud, tree, sampling, center)
+            for k, cloud, tree, center in zip(samples, clouds, trees, centers, strict=True)
         ]
 
     def _inputs(self, clouds: list[np.ndarray], views: int, seed: int) -> _Inputs:
@@ -173,24 +182,31 @@ class PoseSampler:
         return list(poses)
 
     def _estimate(
-        self, samples: np.ndarray, cloud: np.ndarray, scene: cKDTree, sampling
+        self,
+        samples: np.ndarray,
+        cloud: np.ndarray,
+        scene: cKDTree,
+        sampling,
+        anchor: np.ndarray | None,
     ) -> PoseEstimate:
         """Rank one cloud's samples; return the best consensus pose, refined on the cloud's
-        bars when the refinement is accepted, whose gun clears the scene."""
+        bars when the refinement is accepted and anchored on the node center when the model
+        agrees with it, whose gun clears the scene."""
         agreement = (sampling.symmetry_order, sampling.agree_m, sampling.agree_rad)
         scores = agreement_scores(samples, *agreement)
         chosen = None
         for index in np.argsort(-scores, kind="stable"):  # usually the first one clears
             model_pose = consensus_pose(samples, index, *agreement)
             refined = refine_on_bars(model_pose, cloud) if sampling.refine_on_bars else None
-            pose = model_pose if refined is None else refined
+            turned = model_pose if refined is None else refined
+            pose = anchored_pose(turned, anchor, sampling.anchor_m)
             clearance = float(self.clearance.clearance_m(scene, pose[None])[0])
             if chosen is None:
-                chosen = (index, model_pose, pose, clearance)  # kept, flagged, if none clears
+                chosen = (index, model_pose, turned, pose, clearance)  # kept, flagged
             if not self.clearance.collides(clearance):
-                chosen = (index, model_pose, pose, clearance)
+                chosen = (index, model_pose, turned, pose, clearance)
                 break
-        index, model_pose, pose, clearance = chosen
+        index, model_pose, turned, pose, clearance = chosen
         return PoseEstimate(
             pose=pose,
             samples=samples,
@@ -199,8 +215,36 @@ class PoseSampler:
             clearance_m=clearance,
             collides=bool(self.clearance.collides(clearance)),
             model_pose=model_pose,
-            refined=pose is not model_pose,
+            refined=turned is not model_pose,
+            anchored=pose is not turned,
         )
+
+
+def anchored_pose(pose: np.ndarray, anchor: np.ndarray | None, gate_m: float | None) -> np.ndarray:
+    """`pose (4, 4)` with its tying point on `anchor (3,)` when it lies within `gate_m`;
+    the same object when not (no anchor, anchoring off, or the model tied elsewhere).
+
+    Perception fits the two bars' axes and finds a crossing's center to a tenth of a
+    millimetre; the model's tying point scatters by millimetres about it. A model farther
+    than the gate is on another node or no node: its pose is kept, not dragged over.
+    """
+    if anchor is None or gate_m is None or np.linalg.norm(pose[:3, 3] - anchor) > gate_m:
+        return pose
+    moved = pose.copy()
+    moved[:3, 3] = anchor
+    return moved
+
+
+def checked_anchors(anchors: np.ndarray | None, count: int) -> list[np.ndarray | None]:
+    """One anchor `(3,)` or None per cloud; ValueError naming the problem."""
+    if anchors is None:
+        return [None] * count
+    anchors = np.asarray(anchors, dtype=np.float64)
+    if anchors.shape != (count, 3):
+        raise ValueError(f"anchors: expected ({count}, 3), one per cloud, got {anchors.shape}")
+    if not np.isfinite(anchors).all():
+        raise ValueError("anchors: every coordinate must be finite")
+    return list(anchors)
 
 
 def facing_away_from_origin(poses: np.ndarray) -> np.ndarray:

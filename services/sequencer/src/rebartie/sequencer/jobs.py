@@ -86,7 +86,8 @@ class NodePlan(BaseModel):
     """One node of the tying sequence: its `index` in tying order, `center` (3,) metres,
     perception's PCA `frame`, the tying `pose` (z: the gun's approach), and the evidence:
     sampler `confidence`, gun `clearance_m`, whether the gun `collides`, whether the pose
-    was `refined` on the node's bars, perception `flags`."""
+    was `refined` on the node's bars, whether its position is perception's `center`
+    (`anchored`; else the model's own tying point), perception `flags`."""
 
     index: int
     center: Vector3
@@ -96,6 +97,7 @@ class NodePlan(BaseModel):
     clearance_m: float | None = None
     collides: bool = False
     refined: bool = False
+    anchored: bool = False
     flags: list[str] = Field(default_factory=list)
     crop_points: int
 

@@ -283,7 +283,8 @@ class _JobRun:
         """Stage 3: every crop to the node model, in as few batches as the schema allows;
         the gun's clearance is checked against the whole scan."""
         crops = [node.crop for node in perception.nodes]
-        reply = self.stage("sampling", lambda: self._sample_batches(crops, scan.points))
+        centers = np.array([node.center for node in perception.nodes], dtype=np.float64)
+        reply = self.stage("sampling", lambda: self._sample_batches(crops, centers, scan.points))
         poses = reply.poses
         if len(poses) != len(crops):
             message = f"pose_sampler gave {len(poses)} poses for {len(crops)} node crops"
@@ -291,9 +292,11 @@ class _JobRun:
         self.observer.sampled(perception, poses)
         return poses
 
-    def _sample_batches(self, crops: list[np.ndarray], scene: np.ndarray) -> SampleReply:
-        """Poses of all `crops` (one request per MAX_CLOUDS_PER_REQUEST), as one reply with
-        the batches' summed timings."""
+    def _sample_batches(
+        self, crops: list[np.ndarray], centers: np.ndarray, scene: np.ndarray
+    ) -> SampleReply:
+        """Poses of all `crops` anchored on their node `centers (B, 3)` (one request per
+        MAX_CLOUDS_PER_REQUEST), as one reply with the batches' summed timings."""
         poses, timings = [], {}
         for first in range(0, len(crops), MAX_CLOUDS_PER_REQUEST):
             request = SampleRequest(
@@ -301,6 +304,7 @@ class _JobRun:
                 model="node",
                 clouds=crops[first : first + MAX_CLOUDS_PER_REQUEST],
                 clearance_cloud=scene,
+                anchors=centers[first : first + MAX_CLOUDS_PER_REQUEST],
                 n_samples=self.params.n_samples,
                 seed=self.params.seed + first,
             )
@@ -334,6 +338,7 @@ def assemble_result(
             clearance_m=sampled.clearance_m,
             collides=sampled.collides,
             refined=sampled.refined,
+            anchored=sampled.anchored,
             flags=list(node.flags),
             crop_points=len(node.crop),
         )

@@ -205,10 +205,8 @@ class JobRecording(PipelineObserver):
         colliding = [str(node.index) for node, sampled in pairs if sampled.collides]
         if colliding:
             self.text("sampling", f"gun collides at nodes {', '.join(colliding)}", "WARN")
-        unrefined = [str(n.index) for n, p in zip(perception.nodes, poses, strict=True)
-                     if not p.refined]  # fmt: skip
-        refined = f"{len(poses) - len(unrefined)} of {len(poses)} poses refined on their bars"
-        self.text("sampling", refined + (f"; not: {', '.join(unrefined)}" if unrefined else ""))
+        self.text("sampling", _tally(perception, poses, "refined", "refined on their bars"))
+        self.text("sampling", _tally(perception, poses, "anchored", "tied at the node center"))
 
     def planned(self, result: JobResult) -> None:
         # the result may be in the robot frame; the recording stays in the scan frame, so
@@ -313,3 +311,11 @@ def _summary(result: JobResult) -> str:
         quat = ", ".join(f"{v:.3f}" for v in node.pose.quat_xyzw)
         lines.append(f"| {node.index} | {center} | {position} | {quat} | {node.confidence:.2f} |")
     return "\n".join(lines)
+
+
+def _tally(perception: PerceptionReply, poses: list[SampledPose], flag: str, what: str) -> str:
+    """'k of n poses <what>; not: i, j' for a boolean field `flag` of the poses."""
+    pairs = zip(perception.nodes, poses, strict=True)
+    missing = [str(node.index) for node, sampled in pairs if not getattr(sampled, flag)]
+    line = f"{len(poses) - len(missing)} of {len(poses)} poses {what}"
+    return line + (f"; not: {', '.join(missing)}" if missing else "")
