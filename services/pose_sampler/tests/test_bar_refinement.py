@@ -34,7 +34,7 @@ def truth():
     return se3.random_transform(np.random.default_rng(3), translation_scale=1.0)
 
 
-@pytest.mark.parametrize("tilt_deg", [2.0, 5.0, 8.0])
+@pytest.mark.parametrize("tilt_deg", [2.0, 5.0, 8.0, 25.0])
 def test_a_tilted_pose_is_turned_back_onto_the_bars(truth, tilt_deg):
     rng = np.random.default_rng(int(tilt_deg))
     cloud = crossing_cloud(truth, rng)

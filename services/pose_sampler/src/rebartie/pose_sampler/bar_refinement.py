@@ -36,8 +36,10 @@ class BarRefinement:
     core_m: float = 0.02
     tube_m: float = 0.02
     min_points: int = 12
-    max_turn_rad: float = math.radians(20.0)
-    iterations: int = 3
+    # a wrong sample is 45 degrees off or more (on the other bar); on 304 test-5 nodes
+    # 20 degrees refused 6% of the poses, most of which turned within 1 degree of the truth
+    max_turn_rad: float = math.radians(35.0)
+    iterations: int = 6
 
 
 @dataclass(frozen=True)

@@ -113,8 +113,10 @@ class SamplingConfig:
     agree_m: float = 0.004  # two samples agree within these distances
     agree_rad: float = 0.07
     refine_on_bars: bool = True  # fit the chosen pose to the two bars of its cloud
-    # a given node center replaces the model's tying point within this distance (None: off)
-    anchor_m: float | None = 0.01
+    # a given node center replaces the model's tying point within this distance (None: off):
+    # the node model lands up to ~12 mm off on some crops (every sample alike), while the
+    # next node of a mesh is at least 100 mm away
+    anchor_m: float | None = 0.02
 
     def __post_init__(self) -> None:
         _positive(self, "n_samples", "views", "n_steps", "step_fraction", "symmetry_order")
@@ -191,7 +193,7 @@ def default_config(name: str) -> SamplerModelConfig:
     if name == "node":
         # 4 samples over 2 turned views, 20 annealed + 10 refining steps: the refinement
         # on the bars sets the angle and perception's center the tying point, so the
-        # model only has to land on the right node, the right side, within 20 degrees;
+        # model only has to land on the right node, the right side, within 35 degrees;
         # 4 views and 40 + 10 steps took 1.6x the time for the same R_s
         return SamplerModelConfig(
             name="node",

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
 
+from rebartie.pose_sampler.bar_refinement import BarRefinement
 from rebartie.pose_sampler.checkpoint import CheckpointError, committed_checkpoint, read_config
 from rebartie.pose_sampler.evaluation import (
     METHODS,
@@ -131,6 +133,7 @@ def _closing_rows(results: list[SuiteResult], config) -> list[str]:
     ]
     raw_angle = max(s["angle_median_deg"] for s in unrefined) if unrefined else float("nan")
     anchored = [flag for r in results for flag in r.anchored]
+    max_turn = math.degrees(BarRefinement().max_turn_rad)
     free = [method_summary(r.scores["model, not anchored"])
             for r in results if "model, not anchored" in r.scores]  # fmt: skip
     free_position = max(s["position_median_mm"] for s in free) if free else float("nan")
@@ -150,8 +153,8 @@ def _closing_rows(results: list[SuiteResult], config) -> list[str]:
         "told apart by the model's pose, fitted with a line; z their normal, x their "
         "bisector; the position stays the model's) was accepted for "
         f"{100 * np.mean(refined) if refined else float('nan'):.0f}% of the poses; it is "
-        "refused when it would turn the pose by over 20 degrees (a sample on the wrong "
-        "bars) or a bar has too few points, and those poses keep the model's error.",
+        f"refused when it would turn the pose by over {max_turn:.0f} degrees (a sample on "
+        "the wrong bars) or a bar has too few points, and those poses keep the model's error.",
         "- The tying point: perception fits both bars' axes and finds each crossing's "
         "center to about 0.1 mm; the model's own tying point scatters by millimetres "
         f"(worst suite median {free_position:.2f} mm, `model, not anchored`). The pose is "
