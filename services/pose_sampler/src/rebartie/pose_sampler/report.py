@@ -167,9 +167,9 @@ def _closing_rows(results: list[SuiteResult], config) -> list[str]:
         f"{sampling.n_samples} samples per node over {sampling.views} turned views of the "
         f"crop, each reading the field at {len(model_config.keypoints_m)} gun keypoints "
         "over about 40 edges each; the scene encoder runs once per view.",
-        "- What limits training: about 0.5 s per step on 2 idle cores (5 demonstrations x "
-        "16 noisy poses); this machine was shared by several jobs, so wall times are "
-        "2 to 5 times that.",
+        "- What limits training: about 0.3 s per step of the node model on 2 cores "
+        "(5 demonstrations x 16 noisy poses; 0.5 s for the first, larger model); this "
+        "machine was shared by several jobs, so wall times are up to 2 to 5 times that.",
     ]
 
 
