@@ -10,7 +10,7 @@ import pytest
 
 from rebartie.pose_sampler import PoseEstimate, load_sampler
 from rebartie.pose_sampler.preprocess import CloudError
-from rebartie.pose_sampler.sampler import anchored_pose
+from rebartie.pose_sampler.sampler import anchored_pose, scene_trees
 from rebartie.shared import NODE_CROP_RADIUS_M, metrics, se3
 from rebartie.shared.scene import LABEL_REBAR, generate_scene
 from rebartie.shared.scene.suites import suite_specs
@@ -115,3 +115,20 @@ def test_bad_anchors_are_refused(sampler, scene_crops):
         sampler.sample(crops, anchors=np.zeros((1, 3)))
     with pytest.raises(ValueError, match="finite"):
         sampler.sample(crops, anchors=np.full((2, 3), np.nan))
+
+
+def test_a_consensus_away_from_the_center_gives_way_to_one_at_it(sampler):
+    rng = np.random.default_rng(5)
+    rotation = se3.random_rotation(rng)
+    elsewhere = [se3.make_transform(rotation, [0.03, 0.0, 0.0])] * 3  # agree, off the node
+    at_node = se3.make_transform(rotation, [0.001, 0.0, 0.0])
+    samples = np.stack([*elsewhere, at_node])
+    cloud = rng.normal(0, 0.01, (50, 3))  # no bars: the refinement is refused
+    far_scene = scene_trees([np.full((5, 3), 10.0)])[0]
+    sampling = sampler.config.sampling
+    chosen = sampler._estimate(samples, cloud, far_scene, sampling, np.zeros(3))
+    assert chosen.anchored and chosen.scores[3] < chosen.scores[0]
+    np.testing.assert_allclose(chosen.model_pose[:3, 3], at_node[:3, 3], atol=1e-9)
+    np.testing.assert_allclose(chosen.pose[:3, 3], np.zeros(3))
+    free = sampler._estimate(samples, cloud, far_scene, sampling, None)  # no center given
+    np.testing.assert_allclose(free.pose[:3, 3], elsewhere[0][:3, 3], atol=1e-9)

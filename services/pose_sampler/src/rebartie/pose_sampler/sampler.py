@@ -191,22 +191,26 @@ class PoseSampler:
     ) -> PoseEstimate:
         """Rank one cloud's samples; return the best consensus pose, refined on the cloud's
         bars when the refinement is accepted and anchored on the node center when the model
-        agrees with it, whose gun clears the scene."""
+        agrees with it, whose gun clears the scene. A consensus that ties elsewhere than a
+        given center gives way to the next one that ties there."""
         agreement = (sampling.symmetry_order, sampling.agree_m, sampling.agree_rad)
         scores = agreement_scores(samples, *agreement)
-        chosen = None
-        for index in np.argsort(-scores, kind="stable"):  # usually the first one clears
+        first = clearing = None
+        for index in np.argsort(-scores, kind="stable"):  # usually the first one will do
             model_pose = consensus_pose(samples, index, *agreement)
             refined = refine_on_bars(model_pose, cloud) if sampling.refine_on_bars else None
             turned = model_pose if refined is None else refined
             pose = anchored_pose(turned, anchor, sampling.anchor_m)
             clearance = float(self.clearance.clearance_m(scene, pose[None])[0])
-            if chosen is None:
-                chosen = (index, model_pose, turned, pose, clearance)  # kept, flagged
-            if not self.clearance.collides(clearance):
-                chosen = (index, model_pose, turned, pose, clearance)
+            candidate = (index, model_pose, turned, pose, clearance)
+            first = first or candidate  # kept, flagged, if none clears
+            if self.clearance.collides(clearance):
+                continue
+            clearing = clearing or candidate
+            if anchor is None or pose is not turned:
+                clearing = candidate
                 break
-        index, model_pose, turned, pose, clearance = chosen
+        index, model_pose, turned, pose, clearance = clearing or first
         return PoseEstimate(
             pose=pose,
             samples=samples,
