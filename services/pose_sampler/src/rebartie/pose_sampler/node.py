@@ -11,6 +11,8 @@ import argparse
 import logging
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -47,7 +49,10 @@ class SampleService:
     """Answers sample requests; each model is loaded once, on first use or by `load`.
 
     `checkpoints` maps a model name to a checkpoint folder (default: the committed one).
-    One batch runs at a time: a batch already uses every core.
+    One batch runs at a time: a batch already uses every core. All torch work runs on the
+    service's one torch thread, whichever bus thread asked: torch's OpenMP keeps a team of
+    threads per calling thread, and idle teams spinning beside the busy one made the node
+    model 1.4x and the predetect model 1.7x slower on 2 cores.
     """
 
     def __init__(self, device: str = "cpu", checkpoints: dict[str, str] | None = None) -> None:
@@ -55,6 +60,11 @@ class SampleService:
         self.checkpoints = dict(checkpoints or {})
         self._samplers: dict[str, PoseSampler] = {}
         self._lock = threading.Lock()
+        self._torch = ThreadPoolExecutor(max_workers=1, thread_name_prefix="torch")
+
+    def _on_torch_thread(self, call: Callable, *args, **kwargs):
+        """`call(*args, **kwargs)` run on the torch thread; its result or its exception."""
+        return self._torch.submit(call, *args, **kwargs).result()
 
     def load(self, models: tuple[str, ...] = MODELS) -> None:
         """Load `models` now rather than at their first request; a model without a
@@ -74,7 +84,9 @@ class SampleService:
             if model not in self._samplers:
                 try:
                     checkpoint = self.checkpoints.get(model)
-                    self._samplers[model] = load_sampler(model, self.device, checkpoint)
+                    self._samplers[model] = self._on_torch_thread(
+                        load_sampler, model, self.device, checkpoint
+                    )
                 except CheckpointError as error:
                     message = f"no usable {model} model: {error}"
                     raise ServiceRefusal("model_unavailable", message, job_id) from None
@@ -92,14 +104,14 @@ class SampleService:
         if request.clearance_cloud is not None:
             scenes = [np.array(request.clearance_cloud)] * len(clouds)
         sampler = self.sampler(request.model, request.job_id)
-        with self._lock:
-            estimates = sampler.sample(
-                clouds,
-                n_samples=request.n_samples,
-                seed=request.seed or 0,
-                scenes=scenes,
-                anchors=request.anchors,
-            )
+        estimates = self._on_torch_thread(
+            sampler.sample,
+            clouds,
+            n_samples=request.n_samples,
+            seed=request.seed or 0,
+            scenes=scenes,
+            anchors=request.anchors,
+        )
         return SampleReply(
             job_id=request.job_id,
             model=request.model,

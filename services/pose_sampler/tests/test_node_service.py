@@ -1,0 +1,36 @@
+"""The pose sampler's bus handler: every request's torch work runs on one thread."""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from rebartie.pose_sampler.node import SampleService
+from rebartie.pose_sampler.sampler import PoseEstimate
+from rebartie.shared.schemas import SampleRequest
+
+
+class ThreadRecordingSampler:
+    """Stands in for a PoseSampler: an identity pose per cloud, and the threads it ran on."""
+
+    def __init__(self) -> None:
+        self.threads: list[str] = []
+
+    def sample(self, clouds, n_samples=None, seed=0, scenes=None, anchors=None):
+        self.threads.append(threading.current_thread().name)
+        pose = np.eye(4)
+        return [PoseEstimate(pose, pose[None], np.ones(1), 1.0, 0.05, False) for _ in clouds]
+
+
+def test_requests_from_several_bus_threads_sample_on_one_torch_thread():
+    service = SampleService()
+    fake = ThreadRecordingSampler()
+    service._samplers["node"] = fake
+    request = SampleRequest(job_id="j", model="node", clouds=[np.zeros((3, 3))])
+    with ThreadPoolExecutor(4, thread_name_prefix="bus") as bus:
+        replies = list(bus.map(lambda _: service.respond(request), range(8)))
+    assert all(len(reply.poses) == 1 for reply in replies)
+    assert len(fake.threads) == 8 and len(set(fake.threads)) == 1
+    assert fake.threads[0].startswith("torch")
