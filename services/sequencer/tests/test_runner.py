@@ -170,3 +170,24 @@ def test_jobs_run_concurrently_up_to_the_limit(make_runner, submit, store, scrip
     until(lambda: store.count(JobStatus.RUNNING) == 2, timeout_s=5.0)
     assert store.count(JobStatus.QUEUED) == 1
     assert all(final(store, j, until).status == JobStatus.SUCCEEDED for j in jobs)
+
+
+def test_the_recording_is_complete_before_the_job_ends(make_runner, submit, store, until):
+    runner = make_runner()
+    opened, closed_at_finish = [], []
+    open_recording = runner._open_recording
+
+    def recording_spy(job_id):
+        opened.append(open_recording(job_id))
+        return opened[-1]
+
+    finish = store.finish
+
+    def finish_spy(job_id, *args, **kwargs):
+        closed_at_finish.append(opened[-1]._closed)
+        return finish(job_id, *args, **kwargs)
+
+    runner._open_recording, store.finish = recording_spy, finish_spy
+    job = final(store, submit(runner), until)
+    assert job.status == JobStatus.SUCCEEDED
+    assert closed_at_finish == [True]  # a client told "succeeded" gets the whole .rrd

@@ -106,6 +106,7 @@ class JobRecording(PipelineObserver):
         self.stream.set_sinks(*self._sinks(connect_url), default_blueprint=job_blueprint())
         self._t_prev: Pose | None = None
         self._centers = np.zeros((0, 3))
+        self._closed = False
         self.stream.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.stream.log(
             "perception/clusters",
@@ -130,7 +131,10 @@ class JobRecording(PipelineObserver):
     def close(self, timeout_s: float = 10.0) -> None:
         """Flush and close the sinks (the `.rrd` is complete after this). A live viewer
         that cannot be reached costs up to `timeout_s` plus Rerun's own 5 s, then is
-        dropped with a warning."""
+        dropped with a warning. A second call does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.stream.flush(timeout_sec=timeout_s)
         except RuntimeError as error:  # the gRPC sink gave up; the file sink is flushed

@@ -164,18 +164,17 @@ class JobRunner:
             )
             timings.stages_ms.update(plan_timings.stages_ms)
             timings.services_ms.update(plan_timings.services_ms)
-            return self._finish(job.id, JobStatus.SUCCEEDED, timings, result=result)
+            return self._finish(job.id, JobStatus.SUCCEEDED, timings, recording, result=result)
         except JobFailedError as failure:
             _log_text(recording, failure.error.stage or "result", failure.error.message, "ERROR")
-            return self._finish(
-                job.id, JobStatus.FAILED, _merged(timings, failure.timings), error=failure.error
-            )
+            timings = _merged(timings, failure.timings)
+            return self._finish(job.id, JobStatus.FAILED, timings, recording, error=failure.error)
         except JobStoppedError as stop:
             return self._stopped(job, stop, _merged(timings, stop.timings), recording)
         except Exception as error:  # a bug: the job fails with its name, the worker lives
             log.exception("job %s failed", job.id)
             failure = JobError(code="internal_error", message=f"{type(error).__name__}: {error}")
-            return self._finish(job.id, JobStatus.FAILED, timings, error=failure)
+            return self._finish(job.id, JobStatus.FAILED, timings, recording, error=failure)
 
     def _read_scan(self, job: Job, timings: JobTimings) -> ScanInput:
         """The job's saved scan; JobFailedError if it is gone or unreadable."""
@@ -206,17 +205,21 @@ class JobRunner:
             code="cancelled", message=f"cancelled before {stop.stage}", stage=stop.stage
         )
         _log_text(recording, stop.stage, error.message, "WARN")
-        return self._finish(job.id, JobStatus.CANCELLED, timings, error=error)
+        return self._finish(job.id, JobStatus.CANCELLED, timings, recording, error=error)
 
     def _finish(
         self,
         job_id: str,
         status: JobStatus,
         timings: JobTimings,
+        recording: JobRecording | None,
         result: JobResult | None = None,
         error: JobError | None = None,
     ) -> Job:
-        """Store a job's final state and announce it."""
+        """Close the job's recording, then store its final state and announce it: a client
+        that sees the job end can download the whole `.rrd`."""
+        if recording is not None:
+            recording.close()
         job = self.store.finish(job_id, status, timings, result=result, error=error)
         fields = {"status": status.value}
         if error is not None:
