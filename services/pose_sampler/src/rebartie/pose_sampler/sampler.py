@@ -206,10 +206,10 @@ class PoseSampler:
             first = first or candidate  # kept, flagged, if none clears
             if self.clearance.collides(clearance):
                 continue
-            clearing = clearing or candidate
-            if anchor is None or pose is not turned:
+            if anchor is None or pose is not turned:  # clears, and ties at the given center
                 clearing = candidate
                 break
+            clearing = clearing or candidate
         index, model_pose, turned, pose, clearance = clearing or first
         return PoseEstimate(
             pose=pose,
