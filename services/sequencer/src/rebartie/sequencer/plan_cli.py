@@ -1,7 +1,9 @@
 """`rebartie plan`: the whole pipeline in one process, on scan files.
 
 The same `plan_job` the sequencer runs, over `InProcessServices` (the services' own
-handlers called as functions: DESIGN.md's first mode), one JSON line per scan.
+handlers called as functions: DESIGN.md's first mode), one JSON line per scan; `--out`
+also writes the plan as a file for a robot or a viewer (JSON, CSV or MCAP, by extension),
+`--camera-to-robot` a hand-eye calibration file that puts the plan in the robot frame.
 """
 
 from __future__ import annotations
@@ -12,9 +14,12 @@ from pathlib import Path
 
 from rebartie.sequencer.jobs import JobParams
 from rebartie.sequencer.pipeline import JobFailedError, ScanInput, plan_job
+from rebartie.shared.calibration import load_camera_to_robot
 from rebartie.shared.errors import RebartieError
+from rebartie.shared.plan_export import PLAN_FORMATS, export_plan, format_for_path
 from rebartie.shared.scan_io import read_scan
 from rebartie.shared.scan_io.units import UNIT_CHOICES
+from rebartie.shared.schemas import Pose
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,6 +44,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="auto",
         help="the scans' length unit: recognised from extent and bars (auto), or m, cm, mm",
     )
+    extensions = ", ".join(f.extension for f in PLAN_FORMATS.values())
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="FILE",
+        help=f"also write the plan of the (single) scan to FILE, format by its extension "
+        f"({extensions})",
+    )
+    parser.add_argument(
+        "--camera-to-robot",
+        type=Path,
+        metavar="FILE",
+        help="hand-eye calibration (4x4 JSON matrix or translation + quaternion YAML): "
+        "plan in the robot base frame",
+    )
     parser.set_defaults(func=run)
 
 
@@ -47,8 +67,21 @@ def run(args: argparse.Namespace) -> int:
     scan is planned on its own: its plan depends on it and the options alone."""
     from rebartie.sequencer.in_process import InProcessServices
 
+    if args.out is not None:
+        if len(args.scans) != 1:
+            raise RebartieError(f"--out writes one plan: give one scan, not {len(args.scans)}")
+        out_format = format_for_path(str(args.out))
+    camera_to_robot = (
+        None if args.camera_to_robot is None else load_camera_to_robot(args.camera_to_robot)
+    )
     services = InProcessServices(device=args.device)
-    params = JobParams(order=args.order, n_samples=args.samples, seed=args.seed, units=args.units)
+    params = JobParams(
+        order=args.order,
+        n_samples=args.samples,
+        seed=args.seed,
+        units=args.units,
+        camera_to_robot=None if camera_to_robot is None else Pose.from_matrix(camera_to_robot),
+    )
     for number, path in enumerate(args.scans):
         scan = read_scan(path)
         try:
@@ -66,4 +99,21 @@ def run(args: argparse.Namespace) -> int:
             "timings_ms": {name: round(ms, 1) for name, ms in timings.stages_ms.items()},
         }
         print(json.dumps(record), flush=True)
+        if args.out is not None:
+            scale = 1.0 if result.units is None else result.units.scale_to_m
+            plan = export_plan(
+                result.model_dump(mode="json"),
+                out_format,
+                scan_points=scan.points * scale,
+                camera_to_robot=camera_to_robot,
+            )
+            write_plan_file(args.out, plan)
     return 0
+
+
+def write_plan_file(path: Path, plan: bytes) -> None:
+    """Write an exported plan; RebartieError naming the path when it cannot be written."""
+    try:
+        path.write_bytes(plan)
+    except OSError as error:
+        raise RebartieError(f"{path}: cannot write the plan ({error.strerror})") from None
