@@ -7,8 +7,9 @@ import threading
 
 import pytest
 
+from rebartie.sequencer.decisions import JobDecisions
 from rebartie.sequencer.jobs import JobError, JobParams, JobStatus, JobTimings, new_job_id
-from rebartie.sequencer.store import IdempotencyConflictError, JobStore
+from rebartie.sequencer.store import SCHEMA, IdempotencyConflictError, JobStore
 
 
 @pytest.fixture
@@ -141,3 +142,26 @@ def test_concurrent_claims_and_events_from_threads_are_consistent(store):
     assert sorted(claimed) == sorted(j.id for j in jobs)  # each job claimed exactly once
     assert store.count(JobStatus.FAILED) == 20
     assert all(len(store.events(j.id)) == 1 for j in jobs)
+
+
+def test_review_decisions_are_kept_for_succeeded_jobs_only(store):
+    done, queued = add(store)[0], add(store)[0]
+    store.claim(done.id)
+    store.finish(done.id, JobStatus.SUCCEEDED, JobTimings())
+    assert store.decisions(done.id) == JobDecisions()
+    decisions = JobDecisions.model_validate({"nodes": {"2": {"action": "skip", "note": "bent"}}})
+    assert store.put_decisions(done.id, decisions)
+    assert store.decisions(done.id) == decisions
+    assert not store.put_decisions(queued.id, decisions)  # no plan to review yet
+    assert not store.put_decisions(new_job_id(), decisions)
+    assert store.decisions(queued.id) == JobDecisions()
+
+
+def test_a_job_file_from_before_decisions_gets_their_column(tmp_path):
+    path = tmp_path / "old.sqlite3"
+    with sqlite3.connect(path) as db:
+        db.executescript(SCHEMA.replace(",\n    decisions TEXT", ""))
+    store = JobStore(path)
+    job, _ = add(store)
+    assert store.decisions(job.id) == JobDecisions()
+    store.close()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from rebartie.sequencer.decisions import JobDecisions
 from rebartie.sequencer.jobs import JobError, JobParams, JobStatus, JobTimings, new_job_id
 from rebartie.sequencer.settings import SequencerSettings
 from rebartie.sequencer.store import IdempotencyConflictError
@@ -24,7 +25,7 @@ from rebartie.sequencer.store import IdempotencyConflictError
 psycopg = pytest.importorskip("psycopg", reason="the postgres extra (psycopg) is not installed")
 
 from rebartie.sequencer.runtime import open_store  # noqa: E402
-from rebartie.sequencer.store_postgres import PostgresJobStore  # noqa: E402
+from rebartie.sequencer.store_postgres import SCHEMA, PostgresJobStore  # noqa: E402
 
 SERVER_USER = "postgres"  # PostgreSQL refuses to run as root
 
@@ -228,3 +229,24 @@ def test_a_store_reconnects_after_its_connection_breaks(url, store):
     with pytest.raises(psycopg.OperationalError):
         store.get(job.id)  # the call that finds the connection dead fails ...
     assert store.get(job.id).id == job.id  # ... the next one opens a new one
+
+
+def test_review_decisions_are_kept_for_succeeded_jobs_only(store):
+    done, queued = add(store)[0], add(store)[0]
+    store.claim(done.id)
+    store.finish(done.id, JobStatus.SUCCEEDED, JobTimings())
+    assert store.decisions(done.id) == JobDecisions()
+    decisions = JobDecisions.model_validate({"nodes": {"2": {"action": "skip", "note": "bent"}}})
+    assert store.put_decisions(done.id, decisions)
+    assert store.decisions(done.id) == decisions
+    assert not store.put_decisions(queued.id, decisions)  # no plan to review yet
+    assert not store.put_decisions(new_job_id(), decisions)
+
+
+def test_a_database_from_before_decisions_gets_their_column(url):
+    with psycopg.connect(url, autocommit=True) as db:
+        db.execute(SCHEMA.split("ALTER TABLE")[0].replace(",\n    decisions TEXT", ""))
+    store = PostgresJobStore(url)
+    job, _ = add(store)
+    assert store.decisions(job.id) == JobDecisions()
+    store.close()

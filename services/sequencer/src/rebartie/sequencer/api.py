@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator, Sequence
 from datetime import UTC, datetime
+from pathlib import Path as FilePath
 from typing import Annotated, Any
 
 from fastapi import (
@@ -34,6 +35,13 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ValidationError
 
 from rebartie.sequencer.admission import IntakeBusyError, IntakeGate
+from rebartie.sequencer.decisions import (
+    DecisionError,
+    DecisionsUpdate,
+    JobDecisions,
+    apply_decisions,
+    check_decisions,
+)
 from rebartie.sequencer.jobs import (
     JOB_ID_PATTERN,
     JobError,
@@ -46,6 +54,8 @@ from rebartie.sequencer.runtime import QueueFullError, Runtime
 from rebartie.sequencer.security import ApiKeys
 from rebartie.sequencer.store import IdempotencyConflictError, Job
 from rebartie.shared.errors import ScanError
+from rebartie.shared.plan_export import PLAN_FORMATS, PlanExportError, export_plan
+from rebartie.shared.scan_io import read_scan
 
 router = APIRouter()
 
@@ -352,6 +362,83 @@ def job_recording(job: JobDep, runtime: RuntimeDep) -> FileResponse:
     if not path.is_file():
         raise HTTPException(404, f"job {job.id} has no recording")
     return FileResponse(path, media_type="application/octet-stream", filename=f"{job.id}.rrd")
+
+
+@jobs_router.get("/jobs/{job_id}/decisions", response_model=JobDecisions, responses=refusals(404))
+def read_decisions(job: JobDep, runtime: RuntimeDep) -> JobDecisions:
+    """The operator's review decisions of a job (an empty set until some are made)."""
+    return runtime.store.decisions(job.id)
+
+
+@jobs_router.put(
+    "/jobs/{job_id}/decisions", response_model=JobDecisions, responses=refusals(404, 409)
+)
+def write_decisions(update: DecisionsUpdate, job: JobDep, runtime: RuntimeDep) -> JobDecisions:
+    """Replace a succeeded job's review decisions, by node index:
+    `{"nodes": {"3": {"action": "skip", "note": "bar bent"}, "5": {"action": "approve"}}}`
+    (`{"nodes": {}}` clears them). `GET /jobs/{id}/plan` applies them. 409 unless the job
+    succeeded; 422 for a node not in the plan or an approval of a pose needing no review."""
+    try:
+        check_decisions(_plan_of(job), update)
+    except DecisionError as error:
+        raise HTTPException(422, str(error)) from None
+    decisions = JobDecisions(nodes=update.nodes, updated_at=datetime.now(UTC))
+    if not runtime.store.put_decisions(job.id, decisions):
+        raise HTTPException(409, f"job {job.id} has no plan to review")
+    return decisions
+
+
+def _plan_of(job: Job) -> JobResult:
+    """A succeeded job's result; 409 for any other job."""
+    if job.status is not JobStatus.SUCCEEDED or job.result is None:
+        raise HTTPException(409, f"job {job.id} is {job.status.value}: it has no plan")
+    return job.result
+
+
+PlanFormatName = Annotated[
+    str, Query(alias="format", description=f"one of {', '.join(PLAN_FORMATS)}")
+]
+
+
+@jobs_router.get(
+    "/jobs/{job_id}/plan",
+    response_class=Response,
+    responses={200: {"content": {f.media_type: {} for f in PLAN_FORMATS.values()}}}
+    | refusals(404, 409),
+)
+def job_plan(job: JobDep, runtime: RuntimeDep, plan_format: PlanFormatName = "json") -> Response:
+    """The plan to tie with the review decisions applied: skipped nodes left out (listed
+    under `skipped`), the rest in tying order, approvals marked; as a file in `format`.
+    409 unless the job succeeded; 422 for an unknown format."""
+    if plan_format not in PLAN_FORMATS:
+        known = ", ".join(PLAN_FORMATS)
+        raise HTTPException(422, f"unknown plan format '{plan_format}' (one of {known})")
+    decisions = runtime.store.decisions(job.id)
+    plan = {"job_id": job.id, **apply_decisions(_plan_of(job), decisions)}
+    try:
+        body = export_plan(plan, plan_format, **_plan_geometry(job, plan_format))
+    except (PlanExportError, ScanError) as error:
+        raise HTTPException(422, str(error)) from None
+    served = PLAN_FORMATS[plan_format]
+    filename = f"{job.id}-plan{served.extension}"
+    headers = {"Content-Disposition": f'attachment; filename="{filename}"'}
+    return Response(body, media_type=served.media_type, headers=headers)
+
+
+def _plan_geometry(job: Job, plan_format: str) -> dict[str, Any]:
+    """`export_plan`'s scan cloud (metres, only for mcap: the one format that carries it)
+    and the camera-to-robot transform the job ran with."""
+    params = job.params
+    geometry: dict[str, Any] = {
+        "camera_to_robot": None
+        if params.camera_to_robot is None
+        else params.camera_to_robot.to_matrix()
+    }
+    if plan_format == "mcap" and FilePath(job.scan_path).is_file():
+        units = job.result.units
+        scale = 1.0 if units is None else units.scale_to_m
+        geometry["scan_points"] = read_scan(job.scan_path).points * scale
+    return geometry
 
 
 @router.get("/healthz", response_model=Health, tags=["health"])

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rebartie.sequencer.decisions import JobDecisions
 from rebartie.sequencer.jobs import JobError, JobParams, JobResult, JobStatus, JobTimings
 
 SCHEMA = """
@@ -40,7 +41,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     result TEXT,
     error TEXT,
     idempotency_key TEXT UNIQUE,
-    request_hash TEXT
+    request_hash TEXT,
+    decisions TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_by_status ON jobs (status, created_at);
 CREATE TABLE IF NOT EXISTS events (
@@ -133,7 +135,14 @@ class JobStore:
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA busy_timeout=5000")
             self._db.executescript(SCHEMA)
+            self._add_decisions_column()
         self.path = path
+
+    def _add_decisions_column(self) -> None:
+        """Give a job file made before review decisions existed their column."""
+        columns = {row["name"] for row in self._db.execute("PRAGMA table_info(jobs)")}
+        if "decisions" not in columns:
+            self._db.execute("ALTER TABLE jobs ADD COLUMN decisions TEXT")
 
     def close(self) -> None:
         """Close the database connection."""
@@ -371,3 +380,24 @@ class JobStore:
                 (job_id, after),
             ).fetchall()
         return [json.loads(row["event"]) for row in rows]
+
+    # ------------------------------------------------------------------------- decisions
+
+    def put_decisions(self, job_id: str, decisions: JobDecisions) -> bool:
+        """Store the operator's review decisions of a succeeded job (replacing any earlier
+        ones); False if the job does not exist or has not succeeded."""
+        with self._lock:
+            cursor = self._db.execute(
+                "UPDATE jobs SET decisions = ? WHERE id = ? AND status = 'succeeded'",
+                (decisions.model_dump_json(), job_id),
+            )
+        return cursor.rowcount == 1
+
+    def decisions(self, job_id: str) -> JobDecisions:
+        """The review decisions of `job_id` (none made: an empty set)."""
+        with self._lock:
+            query = "SELECT decisions FROM jobs WHERE id = ?"
+            row = self._db.execute(query, (job_id,)).fetchone()
+        if row is None or row["decisions"] is None:
+            return JobDecisions()
+        return JobDecisions.model_validate_json(row["decisions"])

@@ -25,6 +25,7 @@ from typing import Any
 import psycopg
 from psycopg.rows import dict_row
 
+from rebartie.sequencer.decisions import JobDecisions
 from rebartie.sequencer.jobs import JobError, JobParams, JobResult, JobStatus, JobTimings
 from rebartie.sequencer.store import IdempotencyConflictError, Job, Recovery
 
@@ -46,8 +47,10 @@ CREATE TABLE IF NOT EXISTS jobs (
     error TEXT,
     idempotency_key TEXT UNIQUE,
     request_hash TEXT,
-    owner TEXT
+    owner TEXT,
+    decisions TEXT
 );
+ALTER TABLE jobs ADD COLUMN IF NOT EXISTS decisions TEXT;
 CREATE INDEX IF NOT EXISTS jobs_by_status ON jobs (status, created_at);
 CREATE TABLE IF NOT EXISTS events (
     job_id TEXT NOT NULL REFERENCES jobs (id),
@@ -329,3 +332,21 @@ class PostgresJobStore:
                 (job_id, after),
             ).fetchall()
         return [json.loads(row["event"]) for row in rows]
+
+    # ------------------------------------------------------------------------- decisions
+
+    def put_decisions(self, job_id: str, decisions: JobDecisions) -> bool:
+        """Store the operator's review decisions of a succeeded job (replacing any earlier
+        ones); False if the job does not exist or has not succeeded."""
+        changed = self._rowcount(
+            "UPDATE jobs SET decisions = %s WHERE id = %s AND status = 'succeeded'",
+            (decisions.model_dump_json(), job_id),
+        )
+        return changed == 1
+
+    def decisions(self, job_id: str) -> JobDecisions:
+        """The review decisions of `job_id` (none made: an empty set)."""
+        row = self._one("SELECT decisions FROM jobs WHERE id = %s", (job_id,))
+        if row is None or row["decisions"] is None:
+            return JobDecisions()
+        return JobDecisions.model_validate_json(row["decisions"])
