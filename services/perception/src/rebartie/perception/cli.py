@@ -15,6 +15,7 @@ from rebartie.perception.result import PerceptionResult
 from rebartie.perception.t_prev import T_PREV_SOURCES, TPrevProvider
 from rebartie.shared.errors import RebartieError
 from rebartie.shared.scan_io import read_scan
+from rebartie.shared.scan_io.options import add_scan_options, scan_options
 from rebartie.shared.scan_io.units import (
     UNIT_CHOICES,
     ScanUnits,
@@ -62,6 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="any PerceptionParams field, e.g. --param cluster_eps_m=0.015 (repeatable)",
     )
+    add_scan_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -71,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     params = _params(args)
     provider = TPrevProvider.create(args.t_prev_source)
     for path in args.scans:  # each scan on its own: nothing carries over from the one before
-        scan = read_scan(path)
+        scan = read_scan(path, options=scan_options(args))
         try:
             units = resolve_units(scan.points, args.units)
         except UnitsError as error:

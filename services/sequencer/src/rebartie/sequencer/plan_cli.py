@@ -18,6 +18,7 @@ from rebartie.shared.calibration import load_camera_to_robot
 from rebartie.shared.errors import RebartieError
 from rebartie.shared.plan_export import PLAN_FORMATS, export_plan, format_for_path
 from rebartie.shared.scan_io import read_scan
+from rebartie.shared.scan_io.options import add_scan_options, scan_options
 from rebartie.shared.scan_io.units import UNIT_CHOICES
 from rebartie.shared.schemas import Pose
 
@@ -59,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="hand-eye calibration (4x4 JSON matrix or translation + quaternion YAML): "
         "plan in the robot base frame",
     )
+    add_scan_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -83,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         camera_to_robot=None if camera_to_robot is None else Pose.from_matrix(camera_to_robot),
     )
     for number, path in enumerate(args.scans):
-        scan = read_scan(path)
+        scan = read_scan(path, options=scan_options(args))
         try:
             result, timings = plan_job(
                 f"plan-{number}", ScanInput(scan.points, scan.colors, path.name), params, services
@@ -94,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         record = {
             "scan": str(path),
             "nodes": [node.model_dump(mode="json") for node in result.nodes],
+            "scan_frame_id": scan.frame_id,
             "t_prev_source": result.t_prev_source,
             "units": None if result.units is None else result.units.model_dump(mode="json"),
             "timings_ms": {name: round(ms, 1) for name, ms in timings.stages_ms.items()},

@@ -10,7 +10,12 @@ import numpy as np
 
 from rebartie.shared.errors import ScanError
 
-SCAN_EXTENSIONS = (".ply", ".pcd", ".xyz", ".npz")
+SCAN_EXTENSIONS = (
+    ".ply", ".pcd", ".xyz", ".npz",  # point-cloud files
+    ".bag", ".db3", ".mcap",  # ROS bags (sensor_msgs/PointCloud2)
+    ".e57", ".las", ".laz",  # laser scanners
+    ".png", ".npy",  # depth images in mm, with the camera's intrinsics
+)  # fmt: skip
 DEFAULT_MAX_POINTS = 10_000_000
 DEFAULT_MAX_NONFINITE_FRACTION = 1e-3
 _COLOR_SLACK = 1e-6
