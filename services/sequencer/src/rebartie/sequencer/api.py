@@ -29,7 +29,7 @@ from fastapi import (
     UploadFile,
 )
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ValidationError
@@ -362,6 +362,50 @@ def job_recording(job: JobDep, runtime: RuntimeDep) -> FileResponse:
     if not path.is_file():
         raise HTTPException(404, f"job {job.id} has no recording")
     return FileResponse(path, media_type="application/octet-stream", filename=f"{job.id}.rrd")
+
+
+@jobs_router.get(
+    "/jobs/{job_id}/recording/live",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}} | refusals(404),
+)
+def job_recording_live(job: JobDep, runtime: RuntimeDep) -> StreamingResponse:
+    """The job's Rerun recording as it is written: the bytes so far, then the rest as the
+    job runs, until it has ended and its file is closed (a viewer decodes it as a stream)."""
+    path = runtime.settings.recording_path(job.id)
+    if not path.is_file() and (job.status.final or not runtime.settings.record):
+        raise HTTPException(404, f"job {job.id} has no recording")
+    return StreamingResponse(
+        _follow_recording(path, job.id, runtime), media_type="application/octet-stream"
+    )
+
+
+RECORDING_SETTLE_S = 1.0  # a recording is closed just after its job's final status
+
+
+async def _follow_recording(path, job_id: str, runtime: Runtime) -> AsyncIterator[bytes]:
+    """The bytes of `path` as they are appended, until the job has ended and nothing came
+    for RECORDING_SETTLE_S."""
+    poll_s = runtime.settings.sse_poll_s
+    offset, quiet_s = 0, 0.0
+    while quiet_s < RECORDING_SETTLE_S:
+        chunk = await run_in_threadpool(_bytes_after, path, offset)
+        offset += len(chunk)
+        if chunk:
+            yield chunk
+        ended = await run_in_threadpool(_has_ended, runtime, job_id)
+        quiet_s = quiet_s + poll_s if ended and not chunk else 0.0
+        await asyncio.sleep(poll_s)
+
+
+def _bytes_after(path, offset: int) -> bytes:
+    """What `path` holds past `offset` (nothing while it does not exist)."""
+    try:
+        with open(path, "rb") as file:
+            file.seek(offset)
+            return file.read()
+    except FileNotFoundError:
+        return b""
 
 
 @jobs_router.get("/jobs/{job_id}/decisions", response_model=JobDecisions, responses=refusals(404))

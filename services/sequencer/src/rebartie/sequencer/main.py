@@ -16,6 +16,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from rebartie.sequencer import api
 from rebartie.sequencer.admission import IntakeGate
+from rebartie.sequencer.console import mount_console
 from rebartie.sequencer.runtime import Runtime
 from rebartie.sequencer.security import ApiKeys
 from rebartie.sequencer.settings import SequencerSettings
@@ -29,6 +30,7 @@ DESCRIPTION = """Plans robotic rebar tying from a 3D scan.
 
 Upload a scan to `POST /jobs`, follow `GET /jobs/{id}/events`, read the ordered tying poses
 from `GET /jobs/{id}` and replay every stage with `rerun` on `GET /jobs/{id}/recording`.
+The operator console (upload, live jobs, the 3D view, review, downloads) is served at `/`.
 Metres and radians; poses are `{"position": [x, y, z], "quat_xyzw": [x, y, z, w]}`.
 """
 
@@ -59,6 +61,7 @@ def create_app(
     app.state.api_keys = ApiKeys.from_settings(settings)
     app.state.intake = IntakeGate(settings.intake_slots, settings.intake_wait_s)
     app.include_router(api.router)
+    mount_console(app, settings)
     _add_error_handlers(app, settings)
     return app
 
