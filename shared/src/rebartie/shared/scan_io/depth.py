@@ -83,10 +83,11 @@ def intrinsics_from(path: Path) -> PinholeIntrinsics:
         raise FormatError(f"intrinsics {path}: not a mapping of camera parameters")
     try:
         fields = _intrinsic_fields(content)
-        fields["depth_scale"] = float(content.get("depth_scale", _MM_PER_M))
+        width, height = (None if fields[k] is None else int(fields[k]) for k in ("width", "height"))
         intrinsics = PinholeIntrinsics(
-            **{k: (None if v is None else (int(v) if k in ("width", "height") else float(v)))
-               for k, v in fields.items()}
+            fx=float(fields["fx"]), fy=float(fields["fy"]),
+            cx=float(fields["cx"]), cy=float(fields["cy"]), width=width, height=height,
+            depth_scale=float(content.get("depth_scale", _MM_PER_M)),
         )  # fmt: skip
     except (TypeError, ValueError, KeyError) as error:
         raise FormatError(f"intrinsics {path}: malformed ({error})") from None
@@ -143,7 +144,7 @@ def read_depth(
     check_count(width * height, max_points)
     if depth.dtype.kind == "f" and not np.isfinite(depth).all():
         depth = np.where(np.isfinite(depth), depth, 0)  # NaN/Inf: no return
-    image = o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32))
+    image = o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32))  # type: ignore[call-overload]  # an ndarray is a Buffer
     camera = o3d.camera.PinholeCameraIntrinsic(
         width, height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
     )

@@ -74,7 +74,7 @@ def read_bag(
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
             connections = _cloud_connections(reader, options.topic)
             connection, raw = _pick(reader, connections, options)
-            message = reader.deserialize(raw, connection.msgtype)
+            message: Any = reader.deserialize(raw, connection.msgtype)
     except FormatError:
         raise
     except Exception as error:  # rosbags, sqlite and mcap each raise their own kinds
