@@ -41,8 +41,10 @@ VIEWER_LOAD_MS = 150_000  # the viewer's 43 MB of wasm compiled on a busy 2-core
 JOB_MS = 120_000
 WIDTHS = {"phone": (390, 844), "tablet": (820, 1180), "desktop": (1366, 900)}
 PARAMS = {"n_samples": 2, "seed": 3}  # a few seconds a job on a busy CPU
-# the viewer's background and panel greys: a canvas drawing nothing shows only these
-BLANK_LEVEL = 60
+# a 3D view drawing nothing shows the viewer's greys; the scene's bars, axes and path are
+# coloured (about 15% of the view's middle here)
+COLOUR_SPREAD = 25
+DRAWN_SHARE = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +121,7 @@ def unlock(page: Page) -> None:
 
 
 def drawn_share(page: Page) -> float:
-    """The share of the 3D view's pixels (the middle of the viewer) that are not blank."""
+    """The share of coloured pixels in the middle of the 3D view (not the side panels)."""
     viewer = page.locator("#viewer")
     frame = page.frame_locator("#viewer")
     frame.locator("body[data-loaded=true]").wait_for(state="attached", timeout=VIEWER_LOAD_MS)
@@ -128,7 +130,7 @@ def drawn_share(page: Page) -> float:
     h, w, _ = image.shape
     middle = image[h // 4 : 3 * h // 4, w // 8 : 5 * w // 8]
     spread = middle.max(axis=2) - middle.min(axis=2)  # colour, not grey
-    return float(np.mean((spread > 25) | (middle.max(axis=2) > 255 - BLANK_LEVEL)))
+    return float(np.mean(spread > COLOUR_SPREAD))
 
 
 def skip_and_download(page: Page, node: int, tmp_path) -> dict:
@@ -174,7 +176,7 @@ def test_an_operator_plans_a_scan_reviews_it_and_downloads_the_plan(open_page, s
     assert "4" in page.inner_text("#plan-summary")
     assert page.locator("#nodes tbody tr").count() == 4
     assert page.locator(".job-row[data-status=succeeded]").count() >= 1  # the list followed
-    assert drawn_share(page) > 0.01, "the 3D view drew nothing"
+    assert drawn_share(page) > DRAWN_SHARE, "the 3D view drew nothing"
     plan = skip_and_download(page, 1, tmp_path)
     assert [node["index"] for node in plan["nodes"]] == [0, 2, 3]
     assert [node["index"] for node in plan["skipped"]] == [1]
@@ -191,7 +193,7 @@ def test_the_review_works_at_phone_and_tablet_widths(open_page, planned, width, 
     page.wait_for_selector("#job[data-status=succeeded]")
     assert page.locator("#viewer").is_visible() and page.locator("#nodes").is_visible()
     assert fits_width(page), f"the page is wider than a {width}"
-    assert drawn_share(page) > 0.01, "the 3D view drew nothing"
+    assert drawn_share(page) > DRAWN_SHARE, "the 3D view drew nothing"
     plan = skip_and_download(page, 3, tmp_path)
     assert 3 in [node["index"] for node in plan["skipped"]]
     assert 3 not in [node["index"] for node in plan["nodes"]]

@@ -147,6 +147,7 @@ class Problem(BaseModel):
 
 
 _REFUSALS = {
+    400: "a request body that is not valid JSON",
     401: "no API key, or a wrong one (only when keys are configured)",
     404: "no such job",
     409: "the job's state or the idempotency key conflicts with the request",
@@ -415,7 +416,7 @@ def read_decisions(job: JobDep, runtime: RuntimeDep) -> JobDecisions:
 
 
 @jobs_router.put(
-    "/jobs/{job_id}/decisions", response_model=JobDecisions, responses=refusals(404, 409)
+    "/jobs/{job_id}/decisions", response_model=JobDecisions, responses=refusals(400, 404, 409)
 )
 def write_decisions(update: DecisionsUpdate, job: JobDep, runtime: RuntimeDep) -> JobDecisions:
     """Replace a succeeded job's review decisions, by node index:

@@ -1,6 +1,6 @@
 // The console: asks for an API key when the server wants one, then shows the jobs (upload,
 // list) and, at #/jobs/<id>, one job. Nothing of a job is drawn before the API accepts us.
-import { apiKey, getJson, KeyRefused } from "./api.js";
+import { ApiError, apiKey, getJson, KeyRefused } from "./api.js";
 import { el } from "./dom.js";
 import { renderJob } from "./job.js";
 import { renderJobs } from "./jobs.js";
@@ -66,7 +66,12 @@ async function show() {
   const sidebar = el("section", { class: "sidebar", id: "sidebar" });
   main.replaceChildren(sidebar, detail);
   renderJobs(sidebar, signal, jobId);
-  if (jobId) renderJob(detail, jobId, signal);
+  if (jobId) {
+    renderJob(detail, jobId, signal).catch((error) => {
+      if (!(error instanceof ApiError) || error instanceof KeyRefused) throw error;
+      detail.replaceChildren(el("p", { class: "error" }, error.detail));
+    });
+  }
   else detail.append(el("p", { class: "muted placeholder" }, "Pick a job, or upload a scan."));
 }
 
