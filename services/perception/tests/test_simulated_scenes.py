@@ -8,6 +8,7 @@ import pytest
 from rebartie.perception import perceive
 from rebartie.shared.metrics import match_nodes
 from rebartie.shared.scene import generate_scene
+from rebartie.shared.scene.spec import SceneSpec
 from rebartie.shared.scene.suites import suite_specs
 
 
@@ -61,3 +62,34 @@ def test_a_wrong_t_prev_never_costs_a_node(suite, index):
     for t_prev in wrong:
         given = perceive(scene.points, t_prev=t_prev, up=scene.up)
         np.testing.assert_array_equal(given.centers, alone.centers)
+
+
+def test_the_corners_of_a_rectangular_cage_are_found_with_their_bisector_frames():
+    # a corner bar sits in its stirrup's bend: the stirrup leaves along two arms, not across
+    spec = SceneSpec(
+        name="cage-corners",
+        seed=3,
+        structure="cage-rect",
+        sensor="structured",
+        rows=2,
+        columns=3,
+        spacing_m=0.15,
+        layer_gap_m=0.25,
+        diameter_m=0.016,
+        cross_diameter_m=0.012,
+        camera_distance_m=0.9,
+        view_deg=(12.0, 3.0),
+    )
+    scene = generate_scene(spec)
+    result = perceive(scene.points, up=scene.up)
+    corners = [n for n in scene.nodes if n.visible and n.column in (0, spec.columns - 1)]
+    assert len(corners) >= 4
+    truth = np.array([n.center for n in corners])
+    match = match_nodes(truth, result.centers)
+    assert match.recall == 1.0
+    assert np.median(match.distance_m) < 0.003
+    for k, found in zip(match.truth_index, match.detected_index, strict=True):
+        node = result.nodes[found]
+        assert "corner" in node.flags
+        approach = node.frame[:3, 2]  # the bisector of the stirrup's arms, as the truth's
+        assert abs(approach @ np.asarray(corners[k].pose)[:3, 2]) > np.cos(np.radians(10))

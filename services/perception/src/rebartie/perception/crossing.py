@@ -235,6 +235,7 @@ def fit_crossing(
     away: np.ndarray | None = None,
     min_bar_points: int = 8,
     noise_m: float = 0.0,
+    plane_normal: np.ndarray | None = None,
 ) -> CrossingFit | None:
     """Fit two bars to the points `(M, 3)` around a node guess `(3,)`; None if not two bars.
 
@@ -242,6 +243,8 @@ def fit_crossing(
     `(3,)` orients the normal away from the camera; without it the bars' curvature does.
     `noise_m` is the sensor noise (standard deviation, metres) the surface checks allow.
     With `away`, only points within 1.5 diameters of the guess along it are used.
+    The bars' plane is the points' own unless `plane_normal` `(3,)` is given (a stirrup's
+    corner spans no plane: the view direction then sets it).
     """
     if away is not None:
         # other layers and obstacles in front of or behind the node stay out of the fit
@@ -250,7 +253,7 @@ def fit_crossing(
     offsets = points - guess
     if len(offsets) < 2 * min_bar_points:
         return None
-    normal = principal_axes(offsets)[2][:, 2]
+    normal = principal_axes(offsets)[2][:, 2] if plane_normal is None else plane_normal
     u1, u2, _ = in_plane_directions(offsets, normal, diameter_m)
     tube = 0.5 * diameter_m + max(3 * noise_m, 0.15 * diameter_m) + 0.002
     lines = bar_lines(offsets, u1, u2, normal, diameter_m)

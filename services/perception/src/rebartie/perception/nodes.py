@@ -8,6 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from rebartie.perception.clustering import dbscan_labels
+from rebartie.perception.corners import fit_corner
 from rebartie.perception.crossing import CrossingFit, fit_crossing, surface_tolerance
 from rebartie.perception.params import PerceptionParams
 
@@ -149,9 +150,35 @@ def check_candidates(
                 break
             guess = fit.center
         reason, flags = check_fit(fit, candidate.mean, diameter_m, noise_m, params)
+        if reason in CORNER_REASONS and fit is not None:
+            fit, reason, flags = _as_corner(
+                fit, reason, flags, local, candidate, away, noise_m, diameter_m, params
+            )
         center = fit.center if fit is not None and params.refine_centers else candidate.mean
         checked.append(CheckedNode(candidate, center, fit, reason, flags))
     return checked
+
+
+CORNER_REASONS = ("not round bars", "too few bar arms")  # a stirrup's bend fails as a bar
+
+
+def _as_corner(fit, reason, flags, local, candidate, away, noise_m, diameter_m, params):
+    """The fit, verdict and flags of a stirrup corner where the points show one, else
+    the two-bar fit's as they were. Where the fit found no round bar the corner's points
+    span no plane: the bars are fitted again in the plane across the view (`away`)."""
+    corner = fit_corner(local, fit, diameter_m, noise_m, params.min_bar_points)
+    if corner is None and away is not None:
+        across = fit_crossing(
+            local, candidate.mean, diameter_m, away, params.min_bar_points, noise_m, away
+        )
+        if across is not None:
+            corner = fit_corner(local, across, diameter_m, noise_m, params.min_bar_points)
+    if corner is None:
+        return fit, reason, flags
+    corner_reason, corner_flags = check_fit(corner, candidate.mean, diameter_m, noise_m, params)
+    if corner_reason:
+        return fit, reason, flags
+    return corner, "", (*corner_flags, "corner")
 
 
 ROUGHNESS_FACTOR = 4.0  # a node's bars this much rougher than the mesh's smoothest are not bars
