@@ -1,7 +1,8 @@
 """Thin helpers over the Eclipse Zenoh bus: sessions, queryables, queries, liveliness.
 
-Keys (DESIGN.md): `rebartie/<service>/<verb>` for queryables,
-`rebartie/jobs/<id>/events` for progress, `rebartie/alive/<service>/<instance>` for
+Keys (DESIGN.md): `rebartie/<service>/<verb>` for queryables, each instance also serving
+its instance key `rebartie/<service>/<verb>/<instance>` (dispatch.py addresses replicas by
+it), `rebartie/jobs/<id>/events` for progress, `rebartie/alive/<service>/<instance>` for
 liveliness. Payloads are opaque bytes here; the codec gives them meaning.
 
 Zenoh runs callbacks on its own threads, which must not block: a queryable hands each
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -26,6 +28,8 @@ from rebartie.shared.errors import RebartieError
 log = logging.getLogger(__name__)
 
 ALIVE_PREFIX = "rebartie/alive"
+# an instance name is one key chunk: no `/`, no wildcard or reserved character
+INSTANCE_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.:=+-]{0,127}$"
 
 
 class BusError(RebartieError):
@@ -85,6 +89,13 @@ def open_session(settings: BusSettings) -> zenoh.Session:
         raise BusError(f"cannot open the Zenoh session ({settings.mode}): {error}") from error
 
 
+def instance_key(key: str, instance: str) -> str:
+    """The key only `instance` of the service serving `key` answers: `<key>/<instance>`."""
+    if not re.match(INSTANCE_PATTERN, instance):
+        raise BusError(f"bad instance name {instance!r}: one key chunk ({INSTANCE_PATTERN})")
+    return f"{key}/{instance}"
+
+
 Handler = Callable[[bytes], bytes]
 ErrorEncoder = Callable[[Exception], bytes]
 
@@ -92,6 +103,7 @@ ErrorEncoder = Callable[[Exception], bytes]
 class Queryable:
     """Serves one key: each query's payload goes to `handler` on a worker thread.
 
+    With `instance`, the instance key of `key` too (`instance_key`), on the same workers.
     A handler's exception becomes an error reply made by `encode_error`, so every query
     gets an answer, never silence.
     """
@@ -103,13 +115,17 @@ class Queryable:
         handler: Handler,
         encode_error: ErrorEncoder,
         workers: int = 1,
+        instance: str | None = None,
     ) -> None:
         self._handler = handler
         self._encode_error = encode_error
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"q:{key}")
+        keys = [key] if instance is None else [key, instance_key(key, instance)]
         # complete: it answers all of `key`, so a BEST_MATCHING query goes to one replica of
         # a service; an incomplete one gets every query sent to every replica (all compute)
-        self._queryable = session.declare_queryable(key, self._on_query, complete=True)
+        self._queryables = [
+            session.declare_queryable(each, self._on_query, complete=True) for each in keys
+        ]
         self.key = key
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -129,7 +145,8 @@ class Queryable:
 
     def close(self) -> None:
         """Stop taking queries, then let the running ones finish."""
-        self._queryable.undeclare()
+        for queryable in self._queryables:
+            queryable.undeclare()
         self._pool.shutdown(wait=True)
 
 

@@ -17,7 +17,13 @@ from collections.abc import Callable
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from rebartie.shared.bus import BusSettings, Queryable, declare_alive, open_session
+from rebartie.shared.bus import (
+    INSTANCE_PATTERN,
+    BusSettings,
+    Queryable,
+    declare_alive,
+    open_session,
+)
 from rebartie.shared.codec import encode
 from rebartie.shared.errors import CodecError, RebartieError
 from rebartie.shared.schemas import ErrorReply
@@ -35,7 +41,11 @@ class ServiceSettings(BaseSettings):
     )
 
     bus: BusSettings = Field(default_factory=BusSettings)
-    instance: str = Field(default_factory=lambda: f"{socket.gethostname()}-{os.getpid()}")
+    instance: str = Field(
+        default_factory=lambda: f"{socket.gethostname()}-{os.getpid()}",
+        pattern=INSTANCE_PATTERN,
+        description="this instance's name: its liveliness token and its instance key",
+    )
     workers: int = Field(1, ge=1, le=16, description="queries served at once")
 
 
@@ -70,11 +80,19 @@ def serve(
     handler: Callable[[bytes], bytes],
     stop: threading.Event | None = None,
 ) -> None:
-    """Serve `key` with `handler` and announce `service` alive until SIGINT/SIGTERM or `stop`."""
+    """Serve `key` and this instance's key beside it (`bus.instance_key`, for callers that
+    spread work over replicas) with `handler`, and announce `service` alive until
+    SIGINT/SIGTERM or `stop`; the token comes after the queryables, so a caller that sees
+    it finds them."""
     stop = stop or _stop_on_signals()
     session = open_session(settings.bus)
     queryable = Queryable(
-        session, key, handler, lambda error: error_reply(service, error), settings.workers
+        session,
+        key,
+        handler,
+        lambda error: error_reply(service, error),
+        settings.workers,
+        instance=settings.instance,
     )
     token = declare_alive(session, service, settings.instance)
     log.info("%s %s serving %s", service, settings.instance, key)

@@ -8,15 +8,20 @@ is restarting, or the whole stack after a sequencer restart), then fails with
 answer before its timeout means the instance went away mid-query (killed): it is sent once
 more when an instance is back (the stages only read, so this is safe), else the job fails
 with `service_lost`. An error reply becomes a `ServiceError` naming the service and its code.
+Queries go through the shared `Dispatcher`: with several instances of a service, each query
+goes to the least busy one and moves to another if its instance goes; a batch of node crops
+is split into as many parts as there are idle pose samplers, sampled at once (part i's seed
+is the job's seed plus its first crop's index, as for MAX_CLOUDS_PER_REQUEST batches).
 Each reply's `timings_ms` gains `bus_encode`, `bus_round_trip` and `bus_decode` (ms), the
 sequencer's side of the bus cost.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
-import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -25,6 +30,7 @@ import zenoh
 from rebartie.sequencer.pipeline import ServiceError
 from rebartie.shared.bus import ALIVE_PREFIX, BusError, request
 from rebartie.shared.codec import decode, encode
+from rebartie.shared.dispatch import Dispatcher, LivenessWatch
 from rebartie.shared.errors import CodecError
 from rebartie.shared.schemas import (
     ErrorReply,
@@ -44,52 +50,6 @@ M = TypeVar("M", bound=Message)
 # a dead instance's liveliness token may go a moment after its query ends: a retry sent at
 # once can be routed to the dead instance and hang for its whole timeout
 LOST_SETTLE_S = 1.0
-
-
-class LivenessWatch:
-    """The services whose liveliness tokens (`rebartie/alive/<service>/<instance>`) are on
-    the bus now, kept up to date by a liveliness subscriber (history included)."""
-
-    def __init__(self, session: zenoh.Session) -> None:
-        self._alive: dict[str, set[str]] = {}
-        self._lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
-        self._subscriber = session.liveliness().declare_subscriber(
-            f"{ALIVE_PREFIX}/**", self._on_sample, history=True
-        )
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        # runs on a Zenoh thread: only a dictionary update, never anything that blocks
-        parts = str(sample.key_expr).split("/")
-        if len(parts) < 4:
-            return
-        service, instance = parts[2], "/".join(parts[3:])
-        with self._lock:
-            instances = self._alive.setdefault(service, set())
-            if sample.kind == zenoh.SampleKind.PUT:
-                instances.add(instance)
-            else:
-                instances.discard(instance)
-            self._changed.notify_all()
-
-    def alive(self) -> dict[str, list[str]]:
-        """Every live service with its instances."""
-        with self._lock:
-            return {name: sorted(found) for name, found in self._alive.items() if found}
-
-    def missing(self, services: tuple[str, ...] | list[str]) -> list[str]:
-        """Those of `services` with no live instance."""
-        alive = self.alive()
-        return [name for name in services if name not in alive]
-
-    def wait_alive(self, service: str, timeout_s: float) -> bool:
-        """Whether `service` has a live instance now or within `timeout_s` seconds."""
-        with self._changed:
-            return self._changed.wait_for(lambda: bool(self._alive.get(service)), timeout_s)
-
-    def close(self) -> None:
-        """Stop watching."""
-        self._subscriber.undeclare()
 
 
 @dataclass(frozen=True)
@@ -114,6 +74,7 @@ class BusServices:
         self._session = session
         self._timeouts = timeouts
         self._watch = watch
+        self.dispatcher = None if watch is None else Dispatcher(session, watch)
 
     def predetect(self, request: SampleRequest) -> SampleReply:
         """The predetect model's pose for the whole scene."""
@@ -126,9 +87,24 @@ class BusServices:
         return self._call("perception", PERCEPTION_KEY, request, PerceptionReply, timeout)
 
     def sample(self, request: SampleRequest) -> SampleReply:
-        """The node model's pose for every crop."""
+        """The node model's pose for every crop, split over the idle samplers if several."""
         timeout = self._timeouts.sampling_s
-        return self._call("pose_sampler", SAMPLE_KEY, request, SampleReply, timeout)
+        idle = [] if self.dispatcher is None else self.dispatcher.idle("pose_sampler", SAMPLE_KEY)
+        parts = split_crops(request, len(idle))
+        if len(parts) == 1:
+            return self._call("pose_sampler", SAMPLE_KEY, request, SampleReply, timeout)
+
+        def sample_part(part: SampleRequest) -> SampleReply:
+            return self._call("pose_sampler", SAMPLE_KEY, part, SampleReply, timeout)
+
+        with ThreadPoolExecutor(len(parts), thread_name_prefix="sample-part") as pool:
+            replies = list(pool.map(sample_part, parts))
+        return merge_replies(request, parts, replies)
+
+    def close(self) -> None:
+        """Let go of the dispatcher's queriers (the session stays open)."""
+        if self.dispatcher is not None:
+            self.dispatcher.close()
 
     def _call(
         self, service: str, key: str, message: Message, expected: type[M], timeout_s: float
@@ -152,11 +128,18 @@ class BusServices:
         )
         return reply
 
+    def _send(self, service: str, key: str, payload: bytes, timeout_s: float) -> bytes:
+        """One query, through the dispatcher when liveliness is watched."""
+        if self.dispatcher is None:
+            return request(self._session, key, payload, timeout_s)
+        return self.dispatcher.request(service, key, payload, timeout_s)
+
     def _ask(self, service: str, key: str, payload: bytes, timeout_s: float) -> bytes:
-        """The answer to one query, sent again once if the instance went away mid-query."""
+        """The answer to one query, sent again once if every instance it went to went away
+        mid-query."""
         start = time.perf_counter()
         try:
-            return request(self._session, key, payload, timeout_s)
+            return self._send(service, key, payload, timeout_s)
         except BusError as error:
             elapsed = time.perf_counter() - start
             if not _lost(error, elapsed, timeout_s) or self._watch is None:
@@ -165,7 +148,7 @@ class BusServices:
         time.sleep(LOST_SETTLE_S)
         if not self._watch.wait_alive(service, self._timeouts.alive_wait_s):
             raise BusError(f"{service} went away mid-query and did not come back")
-        return request(self._session, key, payload, max(timeout_s - elapsed, 1.0))
+        return self._send(service, key, payload, max(timeout_s - elapsed, 1.0))
 
     def _check_alive(self, service: str) -> None:
         """Wait up to `alive_wait_s` for an instance of `service` with a liveliness token."""
@@ -177,6 +160,56 @@ class BusServices:
             f"{ALIVE_PREFIX}/{service}/ for {self._timeouts.alive_wait_s:g} s)",
             service,
         )
+
+
+def split_crops(request: SampleRequest, parts: int) -> list[SampleRequest]:
+    """`request` as up to `parts` requests of consecutive crops (sizes differing by one at
+    most), each with its own slice of anchors, frames and flags and the seed moved on by its
+    first crop's index; `[request]` itself for one part or one crop."""
+    count = len(request.clouds)
+    parts = max(1, min(parts, count))
+    if parts == 1:
+        return [request]
+    bounds = [round(i * count / parts) for i in range(parts + 1)]
+    return [_crop_slice(request, first, stop) for first, stop in itertools.pairwise(bounds)]
+
+
+def _crop_slice(request: SampleRequest, first: int, stop: int) -> SampleRequest:
+    """The part of `request` for crops `first:stop`."""
+
+    def cut(values):
+        return None if values is None else values[first:stop]
+
+    seed = None if request.seed is None else request.seed + first
+    return request.model_copy(
+        update={
+            "clouds": request.clouds[first:stop],
+            "anchors": cut(request.anchors),
+            "frames": cut(request.frames),
+            "node_flags": cut(request.node_flags),
+            "seed": seed,
+        }
+    )
+
+
+def merge_replies(
+    request: SampleRequest, parts: list[SampleRequest], replies: list[SampleReply]
+) -> SampleReply:
+    """One reply for `request` from its parts' replies, poses in crop order; timings are
+    the slowest part's (the parts ran at once). ServiceError `bad_reply` for a part
+    answered for another job or with a pose count unlike its crops'."""
+    poses, timings = [], {}
+    for part, reply in zip(parts, replies, strict=True):
+        if reply.job_id != request.job_id or len(reply.poses) != len(part.clouds):
+            message = (
+                f"pose_sampler answered {len(reply.poses)} poses for job {reply.job_id} to a "
+                f"part of {len(part.clouds)} crops of job {request.job_id}"
+            )
+            raise ServiceError("bad_reply", message, "pose_sampler")
+        poses.extend(reply.poses)
+        for name, ms in reply.timings_ms.items():
+            timings[name] = max(timings.get(name, 0.0), ms)
+    return SampleReply(job_id=request.job_id, model=request.model, poses=poses, timings_ms=timings)
 
 
 def _lost(error: BusError, elapsed_s: float, timeout_s: float) -> bool:
