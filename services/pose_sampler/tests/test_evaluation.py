@@ -39,12 +39,13 @@ def test_report_and_figure_are_written(tmp_path):
     result.add("model", scores([1.0, 1.5], [1.0, 2.0]))
     result.add("PCA frame", scores([1.0, 1.5], [20.0, 30.0]))
     result.node_seconds.append(0.2)
-    args = argparse.Namespace(suite="test-2", count=1, crops="truth", jitter_mm=3.0,
+    args = argparse.Namespace(suite="test-2", count=1, first=35, crops="truth", jitter_mm=3.0,
                               seed=0, samples=4, out=tmp_path)  # fmt: skip
     planner = argparse.Namespace(node=argparse.Namespace(config=default_config("node")))
     write_report([result], args, planner)
     text = (tmp_path / "poses.md").read_text()
     assert "| test-2 | model | 100.0% |" in text and "74.50%" in text
+    assert "--count 1 --crops truth --first 35 --seed 0" in text
     assert (tmp_path / "poses_fig9.png").stat().st_size > 10_000
 
 

@@ -5,10 +5,12 @@ reports/poses.md); three nodes with 4 samples each are checked here against medi
 3 mm and 3 degrees, and a moved crop against the moved pose within 3 mm and 3 degrees.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from rebartie.pose_sampler import PoseEstimate, load_sampler
+from rebartie.pose_sampler import PoseEstimate, PoseSampler, load_sampler
 from rebartie.pose_sampler.preprocess import CloudError
 from rebartie.pose_sampler.sampler import anchored_pose, scene_trees
 from rebartie.shared import NODE_CROP_RADIUS_M, metrics, se3
@@ -171,7 +173,32 @@ def test_a_pose_off_the_bars_bisector_is_corrected_and_flagged(sampler):
     sampling = sampler.config.sampling
     estimate = sampler._estimate(samples, cloud, far_scene, None, frame, (), sampling)
     assert np.degrees(metrics.rotation_error(estimate.pose, frame, symmetric=False)) < 1e-6
-    assert estimate.review_reasons == ("model and geometry disagree by 34 deg",)
+    assert estimate.checks == ("model and geometry disagree by 34 deg",)
+    np.testing.assert_allclose(estimate.features["offset_deg"], 34.0, atol=1e-6)
+    assert estimate.features["review_checks"] == 1.0
+
+
+def test_confidence_is_the_calibrated_probability_and_sets_the_flag(sampler):
+    rng = np.random.default_rng(9)
+    frame = se3.random_transform(rng, translation_scale=0.1)
+    samples = np.stack([frame] * 4)
+    cloud = frame[:3, 3] + rng.normal(0, 0.01, (50, 3))
+    far_scene = scene_trees([np.full((5, 3), 10.0)])[0]
+    sampling, calibration = sampler.config.sampling, sampler.calibration
+    estimate = sampler._estimate(samples, cloud, far_scene, None, frame, (), sampling)
+    assert estimate.confidence == calibration.probability(estimate.features)
+    assert estimate.agreement == 1.0
+    always = dataclasses.replace(calibration, review_below=1.0)
+    strict = PoseSampler(sampler.model, sampler.config, calibration=always)
+    flagged = strict._estimate(samples, cloud, far_scene, None, frame, ("noisy",), sampling)
+    assert flagged.review_reasons[0].startswith("low confidence: ")
+    assert flagged.review_reasons[1:] == flagged.checks == ("noisy crop",)
+    never = dataclasses.replace(calibration, review_below=0.0)
+    lenient = PoseSampler(sampler.model, sampler.config, calibration=never)
+    trusted = lenient._estimate(samples, cloud, far_scene, None, frame, ("noisy",), sampling)
+    assert not trusted.needs_review and trusted.checks == ("noisy crop",)
+    partial = lenient._estimate(samples, cloud, far_scene, None, frame, ("partial",), sampling)
+    assert partial.review_reasons == ("partial node (one arm hidden)",)  # flagged whatever p
 
 
 def test_bad_frames_are_refused(sampler, scene_crops):

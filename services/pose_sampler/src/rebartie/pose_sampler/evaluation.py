@@ -40,6 +40,8 @@ class SuiteResult:
     refined: list[bool] = field(default_factory=list)  # per model pose: refinement accepted
     anchored: list[bool] = field(default_factory=list)  # per model pose: on the node center
     flagged: list[bool] = field(default_factory=list)  # per model pose: needs_review
+    checked: list[bool] = field(default_factory=list)  # per model pose: the review's reasons
+    confidence: list[float] = field(default_factory=list)  # per model pose
 
     def add(self, method: str, score: metrics.PoseScores) -> None:
         self.scores.setdefault(method, []).append(score)
@@ -90,39 +92,72 @@ def evaluate_truth_crops(scene, sampler, result: SuiteResult, args, rng) -> None
     result.add("PCA frame", metrics.score_poses(pca, truth))
 
 
-def evaluate_perception(scene, planner, result: SuiteResult, args) -> None:
-    """Score the whole pipeline: perception's crops, matched to the truth within 1 cm."""
+@dataclass(frozen=True)
+class PerceivedPoses:
+    """The node model's estimates at the nodes perception found and matched to the truth
+    (`nodes`, `estimates` and `truth (K, 4, 4)` in the same order), and the match."""
+
+    match: metrics.NodeMatch
+    nodes: list
+    estimates: list
+    truth: np.ndarray
+    n_nodes: int
+    seconds_per_node: float
+
+
+def perceived_poses(scene, planner, samples: int | None, seed: int) -> PerceivedPoses:
+    """The whole pipeline on one scene: predetect, perceive, the node model on the found
+    nodes' crops (matched to the truth within 1 cm), reviewed against their frames."""
     from rebartie.perception import perceive
 
     truth = np.stack([n.pose for n in scene.nodes])
     t_prev = None
     if planner.predetect is not None:
-        t_prev = planner.predetect.sample([scene.points], seed=args.seed)[0].pose
+        t_prev = planner.predetect.sample([scene.points], seed=seed)[0].pose
     perception = perceive(scene.points, t_prev=t_prev)
     match = metrics.match_nodes(truth[:, :3, 3], perception.centers)
-    result.detection.append(match)
     nodes = [perception.nodes[i] for i in match.detected_index]
-    matched_truth = truth[match.truth_index]
     if not nodes:
-        for method in METHODS:
-            result.add(method, metrics.score_poses(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)),
-                                                   n_nodes=len(truth)))  # fmt: skip
-        return
+        return PerceivedPoses(match, [], [], np.zeros((0, 4, 4)), len(truth), 0.0)
     start = time.perf_counter()
     estimates = planner.node.sample(
         [n.crop for n in nodes],
-        n_samples=args.samples,
-        seed=args.seed,
+        n_samples=samples,
+        seed=seed,
         scenes=[scene.points] * len(nodes),
         anchors=np.array([n.center for n in nodes]),
         frames=np.stack([n.frame for n in nodes]),
         node_flags=[n.flags for n in nodes],
     )
-    result.node_seconds.append((time.perf_counter() - start) / len(nodes))
+    seconds = (time.perf_counter() - start) / len(nodes)
+    return PerceivedPoses(match, nodes, estimates, truth[match.truth_index], len(truth), seconds)
+
+
+def evaluate_perception(scene, planner, result: SuiteResult, args, index: int) -> None:
+    """Score the whole pipeline on scene `index`: perception's crops, matched to the truth
+    within 1 cm; with `args.records`, its nodes' confidence records are cached there."""
+    perceived = perceived_poses(scene, planner, args.samples, args.seed)
+    if args.records is not None and args.samples is None:  # as `eval calibrate` samples
+        from rebartie.pose_sampler import calibration
+
+        path = calibration.cache_path(args.records, result.suite, index, args.seed)
+        calibration.write_records(
+            path, calibration.perceived_records(perceived, result.suite, index)
+        )
+    result.detection.append(perceived.match)
+    nodes, estimates, n_nodes = perceived.nodes, perceived.estimates, perceived.n_nodes
+    if not nodes:
+        for method in METHODS:
+            result.add(method, metrics.score_poses(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)),
+                                                   n_nodes=n_nodes))  # fmt: skip
+        return
+    result.node_seconds.append(perceived.seconds_per_node)
     camera = scene.camera_pose[:3, 3]
     result.refined.extend(e.refined for e in estimates)
     result.anchored.extend(e.anchored for e in estimates)
     result.flagged.extend(e.needs_review for e in estimates)
+    result.checked.extend(bool(e.checks) for e in estimates)
+    result.confidence.extend(e.confidence for e in estimates)
     poses = {
         "model": np.stack([e.pose for e in estimates]),
         "model, not anchored": np.stack([unanchored(e) for e in estimates]),
@@ -131,21 +166,22 @@ def evaluate_perception(scene, planner, result: SuiteResult, args) -> None:
         "PCA frame": np.stack([pca_frame(n.crop, camera) for n in nodes]),
     }
     for method, predicted in poses.items():
-        result.add(method, metrics.score_poses(predicted, matched_truth, n_nodes=len(truth)))
+        result.add(method, metrics.score_poses(predicted, perceived.truth, n_nodes=n_nodes))
 
 
 def evaluate_suite(suite: str, args, planner) -> SuiteResult:
-    """Run the chosen evaluation over the first `args.count` scenes of a suite."""
+    """Run the chosen evaluation over `args.count` scenes of a suite from `args.first`."""
     from rebartie.shared.scene import generate_scene
     from rebartie.shared.scene.suites import suite_specs
 
     result, rng = SuiteResult(suite), np.random.default_rng(args.seed)
-    for spec in suite_specs(suite, args.count):
+    specs = suite_specs(suite, args.first + args.count)[args.first :]
+    for index, spec in enumerate(specs, start=args.first):
         scene = generate_scene(spec)
         if args.crops == "truth":
             evaluate_truth_crops(scene, planner.node, result, args, rng)
         else:
-            evaluate_perception(scene, planner, result, args)
+            evaluate_perception(scene, planner, result, args, index)
     return result
 
 
@@ -178,12 +214,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--suite", default="test-2,test-5,test-8", help="comma-separated suites")
     parser.add_argument("--count", type=int, default=10, help="scenes per suite (paper: 50)")
+    parser.add_argument("--first", type=int, default=0, help="index of the first scene")
     parser.add_argument("--crops", choices=("perception", "truth"), default="perception")
     parser.add_argument("--jitter-mm", type=float, default=3.0, help="truth-crop center jitter")
     parser.add_argument("--samples", type=int, help="Langevin samples per node")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=Path("reports"), help="report folder")
+    parser.add_argument(
+        "--records", type=Path, help="cache the nodes' confidence records (`eval calibrate`)"
+    )
     parser.set_defaults(func=run)
 
 

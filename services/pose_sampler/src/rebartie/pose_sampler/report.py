@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from rebartie.pose_sampler.evaluation import (
 from rebartie.shared import metrics
 
 FIGURE = "poses_fig9.png"
+CALIBRATION_REPORT = Path("reports/poses-realism/calibration.md")  # rebartie eval calibrate
 HISTOGRAM = "poses_errors.png"
 COLORS = {
     "model": "tab:blue",
@@ -90,9 +92,9 @@ def _strict_rows(results: list[SuiteResult]) -> list[str]:
     at 5 mm with 5 and 10 degrees, p95 / p99 / worst errors, flagged and wrong-unflagged."""
     rows = [
         "| suite | poses | <= 5 mm, 5 deg | <= 5 mm, 10 deg | position p95 / p99 / worst (mm) "
-        "| angle p95 / p99 / worst (deg) | flagged | wrong (> 5 mm or > 10 deg) | wrong, "
-        "unflagged |",
-        "| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: |",
+        "| angle p95 / p99 / worst (deg) | mean confidence | flagged (checks alone) "
+        "| wrong (> 5 mm or > 10 deg) | wrong, unflagged (checks alone) |",
+        "| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for result in results:
         scores = result.scores.get("model", [])
@@ -102,8 +104,10 @@ def _strict_rows(results: list[SuiteResult]) -> list[str]:
             continue
         within = [(position <= mm) & (angle <= deg) for mm, deg in STRICT]
         flagged = np.array(result.flagged, dtype=bool)
+        checked = np.array(result.checked, dtype=bool)
         if len(flagged) != len(position):  # truth crops: no review
-            flagged = np.zeros(len(position), dtype=bool)
+            flagged = checked = np.zeros(len(position), dtype=bool)
+        confidence = np.mean(result.confidence) if result.confidence else float("nan")
         wrong = ~within[1]
 
         def spread(values: np.ndarray) -> str:
@@ -113,7 +117,9 @@ def _strict_rows(results: list[SuiteResult]) -> list[str]:
         rows.append(
             f"| {result.suite} | {len(position)} | {100 * within[0].mean():.1f}% "
             f"| {100 * within[1].mean():.1f}% | {spread(position)} | {spread(angle)} "
-            f"| {int(flagged.sum())} | {int(wrong.sum())} | {int((wrong & ~flagged).sum())} |"
+            f"| {confidence:.3f} | {int(flagged.sum())} ({int(checked.sum())}) "
+            f"| {int(wrong.sum())} | {int((wrong & ~flagged).sum())} "
+            f"({int((wrong & ~checked).sum())}) |"
         )
     return rows
 
@@ -247,7 +253,9 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
     )
     command = (
         f"rebartie eval poses --suite {args.suite} --count {args.count} --crops {args.crops}"
-        f" --seed {args.seed}" + (f" --out {args.out}" if str(args.out) != "reports" else "")
+        + (f" --first {args.first}" if args.first else "")
+        + f" --seed {args.seed}"
+        + (f" --out {args.out}" if str(args.out) != "reports" else "")
     )
     lines = [
         "# Pose accuracy: the paper's Fig. 9",
@@ -267,8 +275,12 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
         f"![Fig. 9]({FIGURE})",
         "",
         "Strict figures of the model over the found nodes (R_s at T_g = 1 with gamma = 0.1 "
-        "counts a 30-degree error as a success; these do not). Flagged: `needs_review` "
-        "set by the review against perception's node frame and the sampler's evidence.",
+        "counts a 30-degree error as a success; these do not). Confidence: the calibrated "
+        "probability that a pose is within 5 mm and 10 degrees; flagged: `needs_review`, set "
+        "by a confidence under the calibration's bound or a gun that collides (in brackets: "
+        "the review's own checks against perception's node frame and the sampler's evidence, "
+        "the flag before the calibration). The calibration's held-out reliability and flag "
+        f"figures: [calibration.md]({os.path.relpath(CALIBRATION_REPORT, out)}).",
         "",
         *_strict_rows(results),
         "",

@@ -6,7 +6,9 @@ samples by agreement, turns the chosen pose onto the crop's bars, puts its tying
 on the node's measured center when one is given and the model agrees with it, skips
 poses whose gun would cut through the scene, checks the pose against perception's node
 frame when one is given (`review`: the camera side, a bisector of the bars, reasons for an
-operator to look), and returns a `PoseEstimate` per cloud. All poses are `(4, 4)` float64
+operator to look), turns the evidence into a calibrated confidence (`confidence`: the
+probability that the pose is within 5 mm and 10 degrees, which sets `needs_review`) and
+returns a `PoseEstimate` per cloud. All poses are `(4, 4)` float64
 in the clouds' frame, metres.
 """
 
@@ -23,14 +25,29 @@ from scipy.spatial import cKDTree
 from rebartie.pose_sampler.bar_refinement import refine_on_bars
 from rebartie.pose_sampler.checkpoint import committed_checkpoint, load_checkpoint
 from rebartie.pose_sampler.clearance import GunClearance
+from rebartie.pose_sampler.confidence import (
+    CALIBRATION_FILE,
+    ConfidenceCalibration,
+    SampleEvidence,
+    load_calibration,
+    needs_review,
+    pose_features,
+)
 from rebartie.pose_sampler.configuration import SamplerModelConfig
 from rebartie.pose_sampler.graph import pad_clouds
 from rebartie.pose_sampler.langevin import annealed_langevin, random_rotations
 from rebartie.pose_sampler.preprocess import checked_cloud, model_input
-from rebartie.pose_sampler.ranking import agreeing_fraction, agreement_scores, consensus_pose
+from rebartie.pose_sampler.ranking import (
+    agreeing_fraction,
+    agreement_scores,
+    consensus_pose,
+    symmetric_angles,
+)
 from rebartie.pose_sampler.review import (
     GeometryCheck,
     PoseEvidence,
+    PoseReview,
+    camera_side_fraction,
     review_pose,
     settle_on_geometry,
 )
@@ -43,14 +60,19 @@ class PoseEstimate:
     """The chosen tying pose of one cloud and the evidence for it.
 
     `pose (4, 4)`; `samples (K, 4, 4)` every Langevin sample; `scores (K,)` their agreement
-    (soft count of agreeing samples); `confidence` the fraction of samples that agree with
-    the chosen one; `clearance_m` of the gun at the chosen pose; `collides` when every
-    sample's gun cuts through the scene (the best one is returned anyway, flagged);
-    `model_pose` the samples' consensus before the refinement on the bars, `refined`
-    whether that refinement was accepted (`pose` is `model_pose` when not); `anchored`
+    (soft count of agreeing samples); `confidence` the calibrated probability that the
+    pose is within 5 mm and 10 degrees (module `confidence`; without a calibration,
+    `agreement`: the fraction of samples that agree with the chosen one); `clearance_m`
+    of the gun at the chosen pose; `collides` when every sample's gun cuts through the
+    scene (the best one is returned anyway, flagged); `model_pose` the samples' consensus
+    before the refinement on the bars, `refined` whether that refinement was accepted
+    (`pose` is `model_pose` when not); `anchored`
     whether the tying point was moved onto the given node center (else it is the model's);
     `flipped` whether the pose was half-turned to the camera side of the node's frame,
-    `needs_review` with its `review_reasons` when the pose is not corroborated (`review`).
+    `needs_review` with its `review_reasons` when the confidence is below the calibration's
+    `review_below`, the gun collides or the node is partial (`confidence.needs_review`);
+    `checks` the review's own reasons (`review`: they are the reasons when flagged, and
+    alone set the flag without a calibration), `features` the confidence's evidence.
     """
 
     pose: np.ndarray
@@ -64,6 +86,9 @@ class PoseEstimate:
     anchored: bool = False
     flipped: bool = False
     review_reasons: tuple[str, ...] = ()
+    agreement: float = 1.0
+    checks: tuple[str, ...] = ()
+    features: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def needs_review(self) -> bool:
@@ -99,11 +124,16 @@ class PoseSampler:
     """Samples tying poses with a trained score model (see `sample`)."""
 
     def __init__(
-        self, model: ScoreModel, config: SamplerModelConfig, device: str | torch.device = "cpu"
+        self,
+        model: ScoreModel,
+        config: SamplerModelConfig,
+        device: str | torch.device = "cpu",
+        calibration: ConfidenceCalibration | None = None,
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.config = config
+        self.calibration = calibration
         self.dtype = next(model.parameters()).dtype
         self.clearance = GunClearance()
 
@@ -243,19 +273,43 @@ class PoseSampler:
             anchor_distance_m=None if anchor is None else float(np.linalg.norm(own_point - anchor)),
         )
         review = review_pose(chosen.pose, evidence, frame, flags, samples, check=chosen.check)
+        features = pose_features(
+            _sample_evidence(chosen, evidence, review, samples, frame, len(cloud), flags, sampling),
+            review.reasons,
+        )
+        confidence, reasons = self._confidence(features, evidence, review.reasons)
         return PoseEstimate(
             pose=review.pose,
             samples=samples,
             scores=scores,
-            confidence=evidence.agreement,
+            confidence=confidence,
             clearance_m=chosen.clearance_m,
             collides=chosen.collides,
             model_pose=chosen.model_pose,
             refined=chosen.refined,
             anchored=chosen.anchored,
             flipped=chosen.check is not None and chosen.check.flipped,
-            review_reasons=review.reasons,
+            review_reasons=reasons,
+            agreement=evidence.agreement,
+            checks=review.reasons,
+            features=features,
         )
+
+    def _confidence(
+        self, features: dict[str, float], evidence: PoseEvidence, checks: tuple[str, ...]
+    ) -> tuple[float, tuple[str, ...]]:
+        """The pose's confidence and its review reasons: none when it needs no review,
+        else the low confidence and the review's `checks` (without a calibration: the
+        fraction of agreeing samples, and the checks)."""
+        if self.calibration is None:
+            return evidence.agreement, checks
+        probability = self.calibration.probability(features)
+        if not needs_review(probability, self.calibration.review_below, features):
+            return probability, ()
+        if probability >= self.calibration.review_below:  # a collision, a partial node
+            return probability, checks
+        low = f"low confidence: {probability:.0%} likely within 5 mm and 10 deg"
+        return probability, (low, *checks)
 
     def _candidate(self, samples, index, cloud, scene, anchor, frame, sampling) -> _Candidate:
         """The consensus of sample `index`, refined on the bars, anchored, settled on the
@@ -263,6 +317,7 @@ class PoseSampler:
         model_pose = consensus_pose(samples, index, *_agreement(sampling))
         refined = refine_on_bars(model_pose, cloud) if sampling.refine_on_bars else None
         turned = model_pose if refined is None else refined
+        turn = symmetric_angles(turned[:3, :3], model_pose[:3, :3], sampling.symmetry_order)
         pose = anchored_pose(turned, anchor, sampling.anchor_m)
         anchored = pose is not turned
         if frame is not None and anchor is not None and not anchored:
@@ -286,6 +341,7 @@ class PoseSampler:
             collides=bool(self.clearance.collides(clearance)),
             refined=refined is not None,
             anchored=anchored,
+            refine_turn_rad=float(turn),
         )
 
 
@@ -293,7 +349,8 @@ class PoseSampler:
 class _Candidate:
     """One ranked consensus on its way to the chosen pose: the sample `index` it gathers,
     the `model_pose` (the consensus), the `pose` after refinement, anchoring and the
-    frame's check, and the gun's clearance there."""
+    frame's check, the gun's clearance there and how far the refinement on the bars
+    turned the consensus (rad, over the symmetries)."""
 
     index: int
     model_pose: np.ndarray
@@ -303,6 +360,41 @@ class _Candidate:
     collides: bool
     refined: bool
     anchored: bool
+    refine_turn_rad: float = 0.0
+
+
+def _sample_evidence(
+    chosen: _Candidate,
+    evidence: PoseEvidence,
+    review: PoseReview,
+    samples: np.ndarray,
+    frame: np.ndarray | None,
+    crop_points: int,
+    flags: tuple[str, ...],
+    sampling,
+) -> SampleEvidence:
+    """The evidence of the chosen candidate that the confidence is computed from."""
+    check = review.geometry
+    return SampleEvidence(
+        samples=samples,
+        model_pose=chosen.model_pose,
+        pose=review.pose,
+        agreement=evidence.agreement,
+        symmetry_order=sampling.symmetry_order,
+        refine_turn_rad=chosen.refine_turn_rad,
+        clearance_m=chosen.clearance_m,
+        collides=chosen.collides,
+        anchored=chosen.anchored,
+        anchor_distance_m=evidence.anchor_distance_m,
+        crop_points=crop_points,
+        flags=flags,
+        side_fraction=1.0 if frame is None else camera_side_fraction(samples, frame),
+        frame=frame,
+        offset_rad=0.0 if check is None else check.offset_rad,
+        tilt_rad=0.0 if check is None else check.tilt_rad,
+        corrected=check is not None and check.corrected,
+        flipped=check is not None and check.flipped,
+    )
 
 
 def _agreement(sampling) -> tuple[int, float, float]:
@@ -375,4 +467,12 @@ def load_sampler(
     """A `PoseSampler` for the committed checkpoint of `model`, or the one in `checkpoint`."""
     folder = committed_checkpoint(model) if checkpoint is None else Path(checkpoint)
     score_model, config = load_checkpoint(folder, device)
-    return PoseSampler(score_model, config, device)
+    return PoseSampler(score_model, config, device, node_calibration(model))
+
+
+def node_calibration(model: str) -> ConfidenceCalibration | None:
+    """The shipped confidence calibration for the `node` model (fitted on its poses at
+    perception's nodes); None for another model or before one was fitted."""
+    if model != "node" or not CALIBRATION_FILE.exists():
+        return None
+    return load_calibration(CALIBRATION_FILE)
