@@ -91,7 +91,8 @@ class Runtime:
             alive_wait_s=settings.service_wait_s,
         )
         services = BusServices(session, timeouts, watch)
-        return cls(settings, services, watch, EventPublisher(session), [watch.close, session.close])
+        closers = [services.close, watch.close, session.close]
+        return cls(settings, services, watch, EventPublisher(session), closers)
 
     def start(self) -> None:
         """Open the store, recover from the last run, start the workers."""
@@ -173,7 +174,7 @@ def open_store(settings: SequencerSettings) -> JobStore:
         return JobStore(settings.database_path)
     from rebartie.sequencer.store_postgres import PostgresJobStore
 
-    return PostgresJobStore(settings.database_url.get_secret_value())  # type: ignore[return-value]
+    return PostgresJobStore(settings.database_url.get_secret_value())
 
 
 def _request_hash(data: bytes, params: JobParams) -> str:
