@@ -6,7 +6,7 @@ PACKAGES := shared services/perception services/pose_sampler services/sequencer
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= out/demo
 
-.PHONY: help setup demo test lint format bench clean compose-test
+.PHONY: help setup demo test lint format bench clean compose-test scale-test
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -38,6 +38,9 @@ format: setup ## apply ruff's formatting and fixes
 
 compose-test: setup ## build the images, run the compose stack end to end (podman or docker; not in CI)
 	@bash deploy/test-compose.sh
+
+scale-test: setup ## compose stack with 1 and 2 samplers, 2 sequencers on PostgreSQL: scale-out figures (not in CI)
+	@bash deploy/scale-test.sh
 
 bench: setup ## print speed and memory figures of each part
 	@bash scripts/bench.sh

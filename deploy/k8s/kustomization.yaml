@@ -10,5 +10,6 @@ resources:
   - zenohd.yaml
   - perception.yaml
   - pose-sampler.yaml
+  - pose-sampler-hpa.yaml
   - pose-sampler-gpu.yaml
   - sequencer.yaml

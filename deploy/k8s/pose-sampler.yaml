@@ -1,4 +1,5 @@
-# CPU pose samplers: Zenoh routes each sampling query to one of the replicas.
+# CPU pose samplers: the sequencer sends each query to the least busy replica (instance
+# keys, rebartie.shared.dispatch); pose-sampler-hpa.yaml scales them on CPU.
 apiVersion: apps/v1
 kind: Deployment
 metadata:

@@ -1,0 +1,220 @@
+"""Scale-out figures of a running stack, or of one this script starts natively.
+
+    scale_figures.py batch --url URL --jobs 12 SCAN     jobs/min of N identical jobs at once
+        [--during CMD --after S]  run the shell command CMD S seconds after queueing them
+        [--poll-url URL2]         follow the jobs on another sequencer of the same store
+    scale_figures.py sampling --url URL SCAN            the sampling stage of one job (ms)
+    scale_figures.py native --samplers 2 SCAN4 SCAN36   start perception, N pose samplers
+        (1 torch thread each) and a sequencer (2 jobs at once) as local processes, then
+        print the batch of 12 4-node jobs, the 36-node job's sampling time, a sampler
+        killed mid-batch (with 2 or more) and each sampler's CPU seconds, as JSON
+
+Every figure is one JSON object on stdout; exit 1 if a job did not succeed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+from rebartie.sequencer.stack import LocalStack, ProcessSpec, free_loopback_port, rebartie_command
+
+FINAL = ("succeeded", "failed", "cancelled")
+TIMEOUT_S = 1800.0
+
+
+def submit(client: httpx.Client, scan: Path, seed: int = 0) -> str:
+    """Queue one job of `scan` with `seed`; its id."""
+    files = {"scan": (scan.name, scan.read_bytes(), "application/octet-stream")}
+    answer = client.post("/jobs", files=files, data={"params": json.dumps({"seed": seed})})
+    answer.raise_for_status()
+    return answer.json()["id"]
+
+
+def wait_all(client: httpx.Client, ids: list[str]) -> list[dict]:
+    """Every job of `ids` once it has ended (polling), in order."""
+    done: dict[str, dict] = {}
+    deadline = time.monotonic() + TIMEOUT_S
+    while len(done) < len(ids) and time.monotonic() < deadline:
+        for job_id in set(ids) - set(done):
+            job = client.get(f"/jobs/{job_id}").json()
+            if job["status"] in FINAL:
+                done[job_id] = job
+        time.sleep(0.25)
+    return [done.get(job_id, {"id": job_id, "status": "timed out"}) for job_id in ids]
+
+
+def batch(url: str, scan: Path, jobs: int, during=None, poll_url: str | None = None) -> dict:
+    """`jobs` identical jobs at once: jobs/min over the batch, sampling medians, failures;
+    `during()` runs once they are queued (a fault to inject); they are followed on
+    `poll_url` (another sequencer of the same job store) if given."""
+    with (
+        httpx.Client(base_url=url, timeout=60.0) as client,
+        httpx.Client(base_url=poll_url or url, timeout=60.0) as poller,
+    ):
+        start = time.monotonic()
+        ids = [submit(client, scan) for _ in range(jobs)]
+        if during is not None:
+            during()
+        ended = wait_all(poller, ids)
+        wall = time.monotonic() - start
+    sampling = [job["timings"]["stages_ms"].get("sampling", 0.0) for job in ended if _ok(job)]
+    return {
+        "jobs": jobs,
+        "succeeded": sum(_ok(job) for job in ended),
+        "wall_s": round(wall, 2),
+        "jobs_per_min": round(60.0 * jobs / wall, 2),
+        "sampling_median_ms": round(statistics.median(sampling), 1) if sampling else None,
+        "failed": [job.get("error") for job in ended if not _ok(job)],
+    }
+
+
+def _ok(job: dict) -> bool:
+    return job.get("status") == "succeeded"
+
+
+def sampling(url: str, scan: Path) -> dict:
+    """One job alone: its sampling stage (ms) and its nodes."""
+    with httpx.Client(base_url=url, timeout=60.0) as client:
+        (job,) = wait_all(client, [submit(client, scan)])
+    result = job.get("result") or {}
+    return {
+        "status": job["status"],
+        "nodes": len(result.get("nodes", [])),
+        "sampling_ms": round(job["timings"]["stages_ms"].get("sampling", 0.0), 1),
+    }
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process `pid` so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def native_stack(samplers: int, work: Path) -> LocalStack:
+    """Perception, `samplers` pose samplers and a sequencer on loopback peers."""
+    port, http_port = free_loopback_port(), free_loopback_port()
+    endpoint = json.dumps([f"tcp/127.0.0.1:{port}"])
+    one_thread = {"OMP_NUM_THREADS": "1", "REBARTIE_TORCH_THREADS": "1"}
+    service = {"REBARTIE_BUS__CONNECT": endpoint, **one_thread}
+    specs = [ProcessSpec("perception", rebartie_command("perception"), service)]
+    specs += [
+        ProcessSpec(
+            f"sampler-{n}",
+            rebartie_command("pose-sampler"),
+            {**service, "REBARTIE_INSTANCE": f"sampler-{n}"},
+        )
+        for n in range(samplers)
+    ]
+    sequencer_env = {
+        "REBARTIE_BUS__LISTEN": endpoint,
+        "REBARTIE_BUS__CONNECT": "[]",
+        "REBARTIE_CONCURRENCY": "2",
+        "OMP_NUM_THREADS": "1",
+    }
+    argv = ["sequencer", "--data-dir", str(work), "--port", str(http_port)]
+    specs.append(ProcessSpec("sequencer", rebartie_command(*argv), sequencer_env))
+    return LocalStack(specs, f"http://127.0.0.1:{http_port}")
+
+
+def wait_samplers(url: str, count: int, timeout_s: float = 300.0) -> None:
+    """Until `/readyz` lists `count` pose sampler instances."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            ready = httpx.get(f"{url}/readyz", timeout=5).json()
+        except httpx.HTTPError:
+            ready = {}
+        if len(ready.get("services", {}).get("pose_sampler", [])) >= count:
+            return
+        time.sleep(0.5)
+    raise SystemExit(f"{count} pose samplers did not come up within {timeout_s:g} s")
+
+
+def native(samplers: int, scan4: Path, scan36: Path) -> list[dict]:
+    """The figures of a native stack with `samplers` pose samplers."""
+    with tempfile.TemporaryDirectory(prefix="rebartie-scale-") as work:
+        stack = native_stack(samplers, Path(work))
+        stack.start()
+        try:
+            stack.wait_ready(300.0)
+            wait_samplers(stack.url, samplers)
+            sampling(stack.url, scan4)  # warm-up: first use of every model
+            pids = {n: p.pid for n, p in stack.processes.items() if n.startswith("sampler")}
+            cpu_before = {name: cpu_seconds(pid) for name, pid in pids.items()}
+            figures = [{"samplers": samplers, "batch": batch(stack.url, scan4, 12)}]
+            figures.append({"samplers": samplers, "job36": sampling(stack.url, scan36)})
+            cpu = {
+                name: round(cpu_seconds(pid) - cpu_before[name], 1) for name, pid in pids.items()
+            }
+            figures.append({"samplers": samplers, "sampler_cpu_s": cpu})
+            if samplers >= 2:
+                figures.append({"samplers": samplers, "killed": killed(stack, scan4)})
+        finally:
+            stack.stop()
+    return figures
+
+
+def killed(stack: LocalStack, scan: Path) -> dict:
+    """A batch of 12 during which one sampler is SIGKILLed as the jobs are sampled."""
+
+    def kill_one() -> None:
+        time.sleep(3.0)  # past predetect and perception of the first jobs
+        victim = stack.processes["sampler-0"]
+        victim.send_signal(signal.SIGKILL)
+
+    return batch(stack.url, scan, 12, during=kill_one)
+
+
+def main() -> int:
+    """Parse the command line, print the figures."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=["batch", "sampling", "native"])
+    parser.add_argument("scans", type=Path, nargs="+")
+    parser.add_argument("--url", default="http://127.0.0.1:8000")
+    parser.add_argument("--jobs", type=int, default=12)
+    parser.add_argument("--samplers", type=int, default=1)
+    parser.add_argument("--during", help="batch: a shell command to run meanwhile")
+    parser.add_argument("--after", type=float, default=3.0, help="seconds before --during")
+    parser.add_argument("--poll-url", help="batch: follow the jobs on this sequencer")
+    args = parser.parse_args()
+    if args.what == "batch":
+        during = None if args.during is None else lambda: _run_after(args.during, args.after)
+        figures = [batch(args.url, args.scans[0], args.jobs, during, args.poll_url)]
+    elif args.what == "sampling":
+        figures = [sampling(args.url, args.scans[0])]
+    else:
+        if len(args.scans) != 2:
+            parser.error("native needs a 4-node and a 36-node scan")
+        figures = native(args.samplers, *args.scans)
+    for figure in figures:
+        print(json.dumps(figure), flush=True)
+    return 0 if all(_all_ok(figure) for figure in figures) else 1
+
+
+def _run_after(command: str, seconds: float) -> None:
+    """Run the shell command `command` after `seconds`."""
+    time.sleep(seconds)
+    subprocess.run(command, shell=True, check=True)
+
+
+def _all_ok(figure: dict) -> bool:
+    """Whether no job of a figure failed."""
+    inner = next(iter(v for k, v in figure.items() if k != "samplers"))
+    if not isinstance(inner, dict):
+        return True
+    return not inner.get("failed") and inner.get("status", "succeeded") == "succeeded"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
