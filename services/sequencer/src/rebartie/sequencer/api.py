@@ -10,6 +10,7 @@ intake (with `Retry-After`); `/readyz` answers 503 while services are missing.
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import AsyncIterator, Sequence
 from datetime import UTC, datetime
 from pathlib import Path as FilePath
@@ -50,13 +51,16 @@ from rebartie.sequencer.jobs import (
     JobStatus,
     JobTimings,
 )
+from rebartie.sequencer.review_recording import record_review
 from rebartie.sequencer.runtime import QueueFullError, Runtime
 from rebartie.sequencer.security import ApiKeys
 from rebartie.sequencer.store import IdempotencyConflictError, Job
+from rebartie.shared import se3
 from rebartie.shared.errors import ScanError
 from rebartie.shared.plan_export import PLAN_FORMATS, PlanExportError, export_plan
 from rebartie.shared.scan_io import read_scan
 
+log = logging.getLogger(__name__)
 router = APIRouter()
 
 
@@ -421,7 +425,8 @@ def read_decisions(job: JobDep, runtime: RuntimeDep) -> JobDecisions:
 def write_decisions(update: DecisionsUpdate, job: JobDep, runtime: RuntimeDep) -> JobDecisions:
     """Replace a succeeded job's review decisions, by node index:
     `{"nodes": {"3": {"action": "skip", "note": "bar bent"}, "5": {"action": "approve"}}}`
-    (`{"nodes": {}}` clears them). `GET /jobs/{id}/plan` applies them. 409 unless the job
+    (`{"nodes": {}}` clears them). `GET /jobs/{id}/plan` applies them, the recording shows
+    them (its `review/decisions` layer, see review_recording.py). 409 unless the job
     succeeded; 422 for a node not in the plan or an approval of a pose needing no review."""
     try:
         check_decisions(_plan_of(job), update)
@@ -430,7 +435,22 @@ def write_decisions(update: DecisionsUpdate, job: JobDep, runtime: RuntimeDep) -
     decisions = JobDecisions(nodes=update.nodes, updated_at=datetime.now(UTC))
     if not runtime.store.put_decisions(job.id, decisions):
         raise HTTPException(409, f"job {job.id} has no plan to review")
+    _record_decisions(job, decisions, runtime)
     return decisions
+
+
+def _record_decisions(job: Job, decisions: JobDecisions, runtime: Runtime) -> None:
+    """The decisions as the review layer of the job's recording, where it has one (they
+    are stored whatever happens here: the recording is the operator's aid, not the plan)."""
+    path = runtime.settings.recording_path(job.id)
+    if not path.is_file():
+        return
+    camera_to_robot = job.params.camera_to_robot
+    robot_to_scan = None if camera_to_robot is None else se3.invert(camera_to_robot.to_matrix())
+    try:
+        record_review(path, job.id, job.result, decisions, robot_to_scan)
+    except Exception:
+        log.warning("job %s: review not recorded", job.id, exc_info=True)
 
 
 def _plan_of(job: Job) -> JobResult:

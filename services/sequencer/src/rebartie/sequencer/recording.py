@@ -21,6 +21,7 @@ and the `wall` timestamp timeline. Entities:
     poses/<i>[/gun, /axes]        step 3  chosen tying poses as transforms, the gun drawn at each
     review/<i>                    step 3  a red ball on each pose that needs review, its reasons
                                           as the label
+    review/decisions/**           step 5  the operator's decisions, once saved (review_recording.py)
     sequence/path, sequence/order step 4  the tying sequence as a path through the centers
     summary                       step 4  the result as a table
     log                           every step: a text log of the job
@@ -60,7 +61,7 @@ def job_blueprint() -> rrb.Blueprint:
     and the job log; the time panel on the `stage` timeline."""
     plan = rrb.Spatial3DView(
         name="Tying plan",
-        contents=["+ /scan", "+ /poses/**", "+ /sequence/**", "+ /nodes/centers"],
+        contents=["+ /scan", "+ /poses/**", "+ /sequence/**", "+ /nodes/centers", "+ /review/**"],
     )
     perception = rrb.Spatial3DView(
         name="Perception", contents=["+ /perception/**", "+ /nodes/**", "+ /predetect/**"]
