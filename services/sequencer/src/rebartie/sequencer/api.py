@@ -53,12 +53,17 @@ from rebartie.sequencer.jobs import (
 )
 from rebartie.sequencer.review_recording import record_review
 from rebartie.sequencer.runtime import QueueFullError, Runtime
+from rebartie.sequencer.scan_intake import (
+    INTRINSICS_EXTENSIONS,
+    IntrinsicsUpload,
+    job_reader_options,
+)
 from rebartie.sequencer.security import ApiKeys
 from rebartie.sequencer.store import IdempotencyConflictError, Job
 from rebartie.shared import se3
 from rebartie.shared.errors import ScanError
 from rebartie.shared.plan_export import PLAN_FORMATS, PlanExportError, export_plan
-from rebartie.shared.scan_io import read_scan
+from rebartie.shared.scan_io import SCAN_EXTENSIONS, read_scan
 
 log = logging.getLogger(__name__)
 router = APIRouter()
@@ -69,6 +74,17 @@ router = APIRouter()
 
 class JobCreate(JobParams):
     """The optional `params` form field of `POST /jobs`, as JSON (every field optional)."""
+
+
+SCAN_FIELD = (
+    f"the scan: {', '.join(SCAN_EXTENSIONS)} (a point cloud, a ROS bag's PointCloud2, an E57 "
+    "or LAS/LAZ laser scan, or a depth image in mm with `intrinsics`); "
+    "params.scan_options picks the bag topic and message or the E57 scan"
+)
+INTRINSICS_FIELD = (
+    "a depth image's camera: Open3D or fx/fy/cx/cy JSON, or a ROS camera_info YAML "
+    f"({', '.join(INTRINSICS_EXTENSIONS)})"
+)
 
 
 class ScanInfo(BaseModel):
@@ -244,20 +260,25 @@ jobs_router = APIRouter(
     "/jobs", status_code=202, response_model=JobPublic, responses=refusals(409, 413, 429)
 )
 def create_job(
-    scan: Annotated[UploadFile, File(description="the scan: .ply, .pcd, .xyz or .npz")],
+    scan: Annotated[UploadFile, File(description=SCAN_FIELD)],
     runtime: RuntimeDep,
     intake: IntakeDep,
     response: Response,
     params: Annotated[str | None, Form(description="JobCreate as JSON")] = None,
+    intrinsics: Annotated[UploadFile | None, File(description=INTRINSICS_FIELD)] = None,
     idempotency_key: Annotated[str | None, Header(min_length=1, max_length=255)] = None,
 ) -> JobPublic:
     """Queue a job for an uploaded scan; 202 with the job and its `Location`."""
     job_params = _parse_params(params)
     retry = {"Retry-After": str(runtime.settings.retry_after_s)}
+    limit = runtime.settings.max_upload_bytes
     try:
         with intake.slot():
-            data = _read_upload(scan, runtime.settings.max_upload_bytes)
-            job, created = runtime.submit(scan.filename or "", data, job_params, idempotency_key)
+            data = _read_upload(scan, limit)
+            camera = None if intrinsics is None else _read_intrinsics(intrinsics, limit)
+            job, created = runtime.submit(
+                scan.filename or "", data, job_params, idempotency_key, camera
+            )
     except ScanError as error:
         raise HTTPException(422, str(error)) from None
     except IdempotencyConflictError as error:
@@ -288,12 +309,18 @@ def validation_message(errors: Sequence[Any], whole: str = "request") -> str:
     )
 
 
-def _read_upload(upload: UploadFile, limit: int) -> bytes:
+def _read_upload(upload: UploadFile, limit: int, what: str = "the scan") -> bytes:
     """The uploaded file's bytes; 413 past `limit`."""
     data = upload.file.read(limit + 1)
     if len(data) > limit:
-        raise HTTPException(413, f"the scan exceeds the upload limit of {limit} bytes")
+        raise HTTPException(413, f"{what} exceeds the upload limit of {limit} bytes")
     return data
+
+
+def _read_intrinsics(upload: UploadFile, limit: int) -> IntrinsicsUpload:
+    """The uploaded camera intrinsics file (a few hundred bytes; 413 past `limit`)."""
+    data = _read_upload(upload, limit, "the intrinsics file")
+    return IntrinsicsUpload(upload.filename or "", data)
 
 
 @jobs_router.get("/jobs", response_model=JobsPublic)
@@ -502,7 +529,8 @@ def _plan_geometry(job: Job, plan_format: str) -> dict[str, Any]:
     if plan_format == "mcap" and FilePath(job.scan_path).is_file():
         units = job.result.units
         scale = 1.0 if units is None else units.scale_to_m
-        geometry["scan_points"] = read_scan(job.scan_path).points * scale
+        options = job_reader_options(params, job.scan_path)
+        geometry["scan_points"] = read_scan(job.scan_path, options=options).points * scale
     return geometry
 
 

@@ -11,7 +11,7 @@ import uuid
 from enum import StrEnum
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, JsonValue, field_validator
+from pydantic import BaseModel, ConfigDict, Field, JsonValue, field_validator, model_validator
 
 from rebartie.shared.schemas import Pose, Vector3
 
@@ -44,6 +44,26 @@ class JobStatus(StrEnum):
         return self in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED)
 
 
+class ScanSelection(BaseModel):
+    """Which cloud of a file holding several to plan (the CLI's --topic, --message, --time,
+    --scan): the ROS bag `topic` (None: its only PointCloud2 topic), the `message` index on
+    it (default 0) or the first message at or after `time_s` (seconds from the bag's start,
+    or epoch seconds above 1e9), the `scan` index of an E57 file (default 0)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    topic: str | None = Field(None, min_length=1, max_length=256)
+    message: int | None = Field(None, ge=0)
+    time_s: float | None = Field(None, ge=0, allow_inf_nan=False)
+    scan: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _one_pick(self) -> ScanSelection:
+        if self.message is not None and self.time_s is not None:
+            raise ValueError("give a message index or a time_s, not both")
+        return self
+
+
 class JobParams(BaseModel):
     """The optional `params` of a job (JSON in `POST /jobs`).
 
@@ -53,7 +73,8 @@ class JobParams(BaseModel):
     poses the sampler draws per node (None: each model's own default); `seed` makes a job
     repeatable; `up` the scan's up direction; `perception` perception parameters by name
     (e.g. `bar_diameter_m`); `units` the scan file's length unit: `auto` (recognised from
-    its extent and bars, see `rebartie.shared.scan_io.units`), `m`, `cm` or `mm`.
+    its extent and bars, see `rebartie.shared.scan_io.units`), `m`, `cm` or `mm`;
+    `scan_options` which cloud of a bag or E57 file (None: the defaults).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -65,6 +86,8 @@ class JobParams(BaseModel):
     up: Vector3 = (0.0, 0.0, 1.0)
     perception: dict[str, JsonValue] = Field(default_factory=dict)
     units: Literal["auto", "m", "cm", "mm"] = "auto"
+    # left out of the JSON when unset, so earlier jobs' params (and idempotency keys) stay
+    scan_options: ScanSelection | None = Field(None, exclude_if=lambda value: value is None)
 
     @field_validator("up")
     @classmethod

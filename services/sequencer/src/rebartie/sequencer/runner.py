@@ -28,6 +28,7 @@ from rebartie.sequencer.pipeline import (
     plan_job,
 )
 from rebartie.sequencer.recording import JobRecording
+from rebartie.sequencer.scan_intake import job_reader_options
 from rebartie.sequencer.settings import SequencerSettings
 from rebartie.sequencer.store import Job, JobStore, Recovery
 from rebartie.shared.errors import ScanError
@@ -180,7 +181,8 @@ class JobRunner:
         """The job's saved scan; JobFailedError if it is gone or unreadable."""
         start = time.perf_counter()
         try:
-            scan = read_scan(job.scan_path, max_points=self.settings.max_points)
+            options = job_reader_options(job.params, job.scan_path)
+            scan = read_scan(job.scan_path, max_points=self.settings.max_points, options=options)
         except ScanError as error:
             failure = JobError(code="bad_scan", message=str(error), stage="read_scan")
             raise JobFailedError(failure, timings) from error

@@ -20,6 +20,13 @@ from rebartie.sequencer.events import JobEvents
 from rebartie.sequencer.jobs import JobParams, JobStatus, new_job_id
 from rebartie.sequencer.pipeline import PipelineServices
 from rebartie.sequencer.runner import JobRunner
+from rebartie.sequencer.scan_intake import (
+    IntrinsicsUpload,
+    check_fit,
+    discard_scan,
+    intake_options,
+    keep_intrinsics,
+)
 from rebartie.sequencer.settings import SequencerSettings
 from rebartie.sequencer.store import IdempotencyConflictError, Job, JobStore
 from rebartie.shared.bus import EventPublisher, open_session
@@ -119,15 +126,25 @@ class Runtime:
                 log.warning("closing the runtime: %s failed", close, exc_info=True)
 
     def submit(
-        self, filename: str, data: bytes, params: JobParams, idempotency_key: str | None = None
+        self,
+        filename: str,
+        data: bytes,
+        params: JobParams,
+        idempotency_key: str | None = None,
+        intrinsics: IntrinsicsUpload | None = None,
     ) -> tuple[Job, bool]:
-        """Check and queue a new job for the scan file `data` named `filename`.
+        """Check and queue a new job for the scan file `data` named `filename`, read with
+        the params' `scan_options` and, for a depth image, the camera `intrinsics`.
 
         (the job, True), or (the earlier job, False) for a repeated idempotency key.
-        Raises ScanError (unusable file), IdempotencyConflictError, QueueFullError.
+        Raises ScanError (unusable file or options), IdempotencyConflictError, QueueFullError.
         """
-        scan = read_scan_bytes(data, filename, max_points=self.settings.max_points)
-        request_hash = _request_hash(data, params)
+        check_fit(filename, params.scan_options, intrinsics)
+        with intake_options(params, intrinsics) as options:
+            scan = read_scan_bytes(
+                data, filename, max_points=self.settings.max_points, options=options
+            )
+        request_hash = _request_hash(data, params, intrinsics)
         earlier = self._earlier(idempotency_key, request_hash)
         if earlier is not None:
             return earlier, False
@@ -135,18 +152,19 @@ class Runtime:
         job_id = new_job_id()
         path = self.settings.scans_dir / f"{job_id}{Path(filename).suffix.lower()}"
         path.write_bytes(data)
+        keep_intrinsics(path, intrinsics)
         name = Path(filename).name[:255]
         with self._queue_lock:
             try:
                 self._check_room()
             except QueueFullError:
-                path.unlink(missing_ok=True)
+                discard_scan(path)
                 raise
             job, created = self.store.create(
                 job_id, params, name, str(path), len(scan), idempotency_key, request_hash
             )
         if not created:  # the same key won a race with this request
-            path.unlink(missing_ok=True)
+            discard_scan(path)
             return job, False
         self.events.emit(job.id, "status", status="queued", message=f"{len(scan)} points")
         self.runner.enqueue(job.id)
@@ -177,8 +195,11 @@ def open_store(settings: SequencerSettings) -> JobStore:
     return PostgresJobStore(settings.database_url.get_secret_value())
 
 
-def _request_hash(data: bytes, params: JobParams) -> str:
-    """A digest of the scan bytes and the parameters: what an idempotency key stands for."""
+def _request_hash(data: bytes, params: JobParams, intrinsics: IntrinsicsUpload | None) -> str:
+    """A digest of the scan bytes, the parameters and any intrinsics: what an idempotency
+    key stands for."""
     digest = hashlib.sha256(data)
     digest.update(params.model_dump_json().encode())
+    if intrinsics is not None:
+        digest.update(hashlib.sha256(intrinsics.data).digest())
     return digest.hexdigest()

@@ -29,7 +29,7 @@ def _cloud_connections(reader: Any, topic: str | None) -> list:
         if len(clouds) > 1:
             raise FormatError(
                 f"bag holds {len(clouds)} PointCloud2 topics ({', '.join(clouds)}): "
-                "choose one with --topic"
+                "choose one with --topic or scan_options.topic"
             )
         topic = clouds[0]
     chosen = [c for c in reader.connections if c.topic == topic]
