@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# make reliability: bad input, faults, security and load against the real stack, then the
+# make reliability: bad input (scans of every format, requests), faults, security and load against the real stack, then the
 # figures. Part 1 is what CI runs too (plain pytest); part 2, the load test, is left out
 # of CI for its time. Results: out/reliability/*.xml (junit, with each test's figures).
 set -uo pipefail

@@ -67,6 +67,14 @@ def figures(cases: list[dict]) -> list[tuple[str, str]]:
             "  accepted, job failed with a reason",
             f"{total(cases, 'bad_scans_failed_with_reason'):.0f}",
         ),
+        (
+            "bad bag, LAS, E57 and depth files tried",
+            f"{total(cases, 'bad_format_files_tried'):.0f}",
+        ),
+        (
+            "  refused with a 4xx naming the problem",
+            f"{total(cases, 'bad_format_files_refused_4xx_naming_the_problem'):.0f}",
+        ),
         ("bad requests tried", f"{total(cases, 'bad_requests_tried'):.0f}"),
         ("  refused with a 4xx", f"{total(cases, 'bad_requests_refused_4xx'):.0f}"),
         ("faults injected in the real stack", f"{total(cases, 'faults_injected', False):.0f}"),

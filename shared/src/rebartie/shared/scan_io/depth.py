@@ -132,7 +132,7 @@ def read_depth(
     if intrinsics is None:
         raise FormatError(
             "depth image without intrinsics: give the camera's JSON or camera_info YAML "
-            "(--intrinsics FILE)"
+            "(--intrinsics FILE, or the intrinsics file field of POST /jobs)"
         )
     depth = _depth_array(data, suffix)
     height, width = depth.shape
