@@ -6,7 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from rebartie.pose_sampler.calibration import reliability
+from rebartie.pose_sampler.calibration import (
+    NodeRecord,
+    _cached_scene,
+    cache_path,
+    reliability,
+    write_records,
+)
 from rebartie.pose_sampler.confidence import (
     CALIBRATION_FILE,
     FEATURES,
@@ -113,3 +119,13 @@ def test_reliability_of_known_predictions():
     np.testing.assert_allclose(curve.observed[[0, 9]], [0.5, 1.0])
     np.testing.assert_allclose(curve.ece, (2 * 0.45 + 2 * 0.05) / 4, atol=1e-12)
     np.testing.assert_allclose(curve.brier, (0.05**2 + 0.95**2 + 2 * 0.05**2) / 4, atol=1e-12)
+
+
+def test_records_are_read_back_from_the_cache(tmp_path):
+    features = evidence_features(np.random.default_rng(3))
+    del features["review_checks"]  # records cached before it was a feature: from the checks
+    record = NodeRecord("real-tof", 36, ["noisy crop"], features, 6.0, 2.0)
+    assert not record.right and record.features["review_checks"] == 1.0
+    write_records(cache_path(tmp_path, "real-tof", 36, 0), [record])
+    (row,) = _cached_scene(("real-tof", 36, 0, str(tmp_path)))  # no sampler: the cached rows
+    assert NodeRecord(**row) == record

@@ -117,25 +117,35 @@ def _worker_start() -> None:
     _PLANNER = LoadedModels()
 
 
-def _cached_scene(job: tuple[str, int, int, str]) -> list[dict]:
-    """The records of one scene as dicts, from the cache file or sampled and cached."""
+def _cached_scene(job: tuple[str, int, int, str]) -> list[dict] | None:
+    """The cached records of one scene as dicts; None when not cached (or stale)."""
     suite, index, seed, cache = job
     path = cache_path(Path(cache), suite, index, seed)
-    if path.exists():
-        content = json.loads(path.read_text())
-        if content.get("key") == CACHE_KEY:
-            return content["records"]
-    return write_records(path, scene_records(_PLANNER, suite, index, seed))
+    if not path.exists():
+        return None
+    content = json.loads(path.read_text())
+    return content["records"] if content.get("key") == CACHE_KEY else None
+
+
+def _sampled_scene(job: tuple[str, int, int, str]) -> list[dict]:
+    """The records of one scene as dicts, sampled (in a worker) and cached."""
+    suite, index, seed, cache = job
+    records = scene_records(_PLANNER, suite, index, seed)
+    return write_records(cache_path(Path(cache), suite, index, seed), records)
 
 
 def collect(suites, indices, seed: int, cache: Path, workers: int) -> list[NodeRecord]:
-    """Records of every scene `indices` of every suite, `workers` processes at a time."""
-    cache.mkdir(parents=True, exist_ok=True)
+    """Records of every scene `indices` of every suite: cached ones read back, the others
+    sampled by `workers` processes."""
     jobs = [(suite, index, seed, str(cache)) for suite in suites for index in indices]
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_worker_start) as pool:
-        scenes = pool.map(_cached_scene, jobs, chunksize=1)
-    return [NodeRecord(**row) for rows in scenes for row in rows]
+    scenes = {job: _cached_scene(job) for job in jobs}
+    missing = [job for job, rows in scenes.items() if rows is None]
+    if missing:
+        context = multiprocessing.get_context("spawn")
+        with context.Pool(workers, initializer=_worker_start) as pool:
+            sampled = pool.map(_sampled_scene, missing, chunksize=1)
+        scenes.update(zip(missing, sampled, strict=True))
+    return [NodeRecord(**row) for job in jobs for row in scenes[job]]
 
 
 def feature_matrix(records: list[NodeRecord], names=MODEL_FEATURES) -> np.ndarray:

@@ -144,7 +144,8 @@ def write_calibration_report(
         "",
         f"Regenerate with `{calibrate_command(args)}` (writes the sampler's "
         "`confidence_calibration.json` and this report; per-scene records are cached in "
-        f"`{args.cache}`). The whole pipeline (predetect, perceive, node model) runs on scenes "
+        f"`{args.cache}`: they hold what perception and the node model gave, so clear it when "
+        "either changes). The whole pipeline (predetect, perceive, node model) runs on scenes "
         f"{fit} of every suite to fit, and on scenes {test.start}-{test.stop - 1} to report: "
         "every figure below is held out unless it says training. A pose is right when it "
         "is within 5 mm and 10 degrees of the truth (`metrics.STRICT_MM`, `STRICT_DEG`).",

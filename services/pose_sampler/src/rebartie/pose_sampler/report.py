@@ -260,7 +260,8 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
     lines = [
         "# Pose accuracy: the paper's Fig. 9",
         "",
-        f"Regenerate with `{command}`. Node model on {crops}; "
+        f"Regenerate with `{command}` (scene indices {args.first}-"
+        f"{args.first + args.count - 1} of each suite). Node model on {crops}; "
         f"{planner.node.config.sampling.n_samples if args.samples is None else args.samples} "
         "Langevin samples per node. D_g = ||p1 - p2||^2 (cm^2) + 0.1 theta (rad); "
         "errors minimised over the quarter turns about the approach axis. "
@@ -277,7 +278,8 @@ def write_report(results: list[SuiteResult], args: argparse.Namespace, planner) 
         "Strict figures of the model over the found nodes (R_s at T_g = 1 with gamma = 0.1 "
         "counts a 30-degree error as a success; these do not). Confidence: the calibrated "
         "probability that a pose is within 5 mm and 10 degrees; flagged: `needs_review`, set "
-        "by a confidence under the calibration's bound or a gun that collides (in brackets: "
+        "by a confidence under the calibration's bound, a gun that collides or a partial node "
+        "(in brackets: "
         "the review's own checks against perception's node frame and the sampler's evidence, "
         "the flag before the calibration). The calibration's held-out reliability and flag "
         f"figures: [calibration.md]({os.path.relpath(CALIBRATION_REPORT, out)}).",
