@@ -19,8 +19,9 @@ from rebartie.perception.crossing import BarFit, CrossingFit, distance_to_axis, 
 from rebartie.perception.geometry import cross3, principal_axes
 from rebartie.perception.scale import uniform_width
 
-CORNER_DEG = (60.0, 120.0)  # angles between a stirrup's arms taken for a corner
+CORNER_DEG = (70.0, 110.0)  # angles between a stirrup's arms taken for a corner (90)
 ARM_STRAIGHTNESS = 0.35  # RMS off an arm's line, of its radius: a visible half-surface ~0.22
+ARM_ELONGATION = 6.0  # an arm's points: first principal variance over the second, at least
 MIN_STIRRUP_RADIUS = 0.25  # of the straight bar's radius: thinner slabs are noise
 
 
@@ -31,11 +32,33 @@ def fit_corner(
     noise_m: float,
     min_bar_points: int,
 ) -> CrossingFit | None:
-    """The corner fit of points `(M, 3)` where `fit` found one round bar and one that is not;
-    None when the points do not show a stirrup's two straight arms about the round bar."""
-    straight = _straight_bar(fit, noise_m)
-    if straight is None:
-        return None
+    """The corner fit of points `(M, 3)` about a round bar of `fit` (the smoother first when
+    both are round); None when the points show no stirrup's two straight arms about one.
+
+    A straight bar crossing the round one fails: its two halves are collinear, not at a
+    corner's angle.
+    """
+    for straight in _round_bars(fit, noise_m):
+        corner = _corner_about(points, fit, straight, noise_m, min_bar_points)
+        if corner is not None:
+            return corner
+    return None
+
+
+def _round_bars(fit: CrossingFit, noise_m: float) -> list[BarFit]:
+    """The bars of a fit that are round, the smoother first."""
+    round_bars = [
+        bar
+        for bar in fit.bars
+        if bar.residual_m <= surface_tolerance(bar.radius, noise_m) and bar.inliers >= 0.6
+    ]
+    return sorted(round_bars, key=lambda bar: bar.residual_m)
+
+
+def _corner_about(
+    points: np.ndarray, fit: CrossingFit, straight: BarFit, noise_m: float, min_bar_points: int
+) -> CrossingFit | None:
+    """The corner fit about the round bar `straight` of `fit`, or None."""
     axis = straight.direction
     relative = points - straight.point
     off_bar = distance_to_axis(points, straight) > straight.radius + surface_tolerance(
@@ -45,8 +68,8 @@ def fit_corner(
         return None
     height = float(np.median(relative[off_bar] @ axis))
     stirrup_radius = _slab_radius(relative[off_bar] @ axis - height, straight.radius)
-    if stirrup_radius is None:
-        return None
+    if stirrup_radius is None or 2 * noise_m > stirrup_radius:
+        return None  # depth noise past the stirrup's radius blurs its bend away
     slack = 3 * noise_m + 0.001
     slab = off_bar & (np.abs(relative @ axis - height) < stirrup_radius + slack)
     foot = straight.point + height * axis
@@ -54,16 +77,6 @@ def fit_corner(
     if arms is None or min(len(arm[1]) for arm in arms) < min_bar_points:
         return None
     return _corner_fit(points, foot, straight, arms, stirrup_radius, fit.normal, noise_m)
-
-
-def _straight_bar(fit: CrossingFit, noise_m: float) -> BarFit | None:
-    """The one round bar of a fit (None unless exactly one bar is round)."""
-    round_bars = [
-        bar
-        for bar in fit.bars
-        if bar.residual_m <= surface_tolerance(bar.radius, noise_m) and bar.inliers >= 0.6
-    ]
-    return round_bars[0] if len(round_bars) == 1 else None
 
 
 def _slab_radius(heights: np.ndarray, bar_radius: float) -> float | None:
@@ -117,6 +130,8 @@ def _straight_arm(
     """An arm's direction `(3,)` leaving the corner, from its points' offsets `(K, 3)` across
     the straight bar; None if they are not a straight line passing the bar within touch."""
     mean, variances, axes = principal_axes(planar)
+    if variances[0] < ARM_ELONGATION * variances[1]:
+        return None  # a blob: noise as large as the arm hides its line
     direction = axes[:, 0] if mean @ axes[:, 0] >= 0 else -axes[:, 0]
     spread = np.sqrt(max(variances[1], 0.0))
     if spread > ARM_STRAIGHTNESS * radius + 2 * noise_m + 0.001:

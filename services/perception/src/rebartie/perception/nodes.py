@@ -150,7 +150,7 @@ def check_candidates(
                 break
             guess = fit.center
         reason, flags = check_fit(fit, candidate.mean, diameter_m, noise_m, params)
-        if reason in CORNER_REASONS and fit is not None:
+        if fit is not None and (reason in CORNER_REASONS or (not reason and "noisy" in flags)):
             fit, reason, flags = _as_corner(
                 fit, reason, flags, local, candidate, away, noise_m, diameter_m, params
             )
@@ -164,10 +164,16 @@ CORNER_REASONS = ("not round bars", "too few bar arms")  # a stirrup's bend fail
 
 def _as_corner(fit, reason, flags, local, candidate, away, noise_m, diameter_m, params):
     """The fit, verdict and flags of a stirrup corner where the points show one, else
-    the two-bar fit's as they were. Where the fit found no round bar the corner's points
-    span no plane: the bars are fitted again in the plane across the view (`away`)."""
+    the two-bar fit's as they were.
+
+    A corner seen from inside its cage (the far side's, through the gaps) shows both arms
+    and can pass as two crossing bars, one of them rough (the bend fitted as a straight
+    bar): the corner fit replaces such an accepted fit too. Where
+    a rejected fit found no round bar, the corner's points span no plane: the bars are
+    fitted again in the plane across the view (`away`).
+    """
     corner = fit_corner(local, fit, diameter_m, noise_m, params.min_bar_points)
-    if corner is None and away is not None:
+    if corner is None and reason and away is not None:
         across = fit_crossing(
             local, candidate.mean, diameter_m, away, params.min_bar_points, noise_m, away
         )
