@@ -83,15 +83,21 @@ def test_legacy_suite_draws_are_unchanged():
     assert digest.hexdigest()[:16] == "777980374d116ed7"
 
 
+GOLDEN_REL = 1e-7  # golden sums across CPUs (rounding differs in the last digits)
+GOLDEN_ATOL_M = 1e-7  # golden coordinates: a tenth of a micrometre
+
+
 def test_legacy_test_8_scene_is_unchanged():
     """Golden point count, checksums and a pose of test-8-000 at 320x240 (before real sites)."""
     scene = generate_scene(suite_specs("test-8", 1, image_size=SMALL)[0])
     assert len(scene.points) == 15258
-    assert float(scene.points.mean()) == pytest.approx(0.36522377304349574, rel=1e-9)
-    assert float(np.abs(scene.points).sum()) == pytest.approx(21569.54355791449, rel=1e-9)
+    # raycasts and sums round differently on other CPUs' vector units (seen: 5e-9 relative);
+    # a changed scene moves them by far more
+    assert float(scene.points.mean()) == pytest.approx(0.36522377304349574, rel=GOLDEN_REL)
+    assert float(np.abs(scene.points).sum()) == pytest.approx(21569.54355791449, rel=GOLDEN_REL)
     assert hashlib.sha256(scene.labels.tobytes()).hexdigest()[:16] == "21ce19066492356b"
     expected = [-0.031370447491, 1.059500016794, 0.156232413242]
-    np.testing.assert_allclose(scene.nodes[5].pose[:3, 3], expected, atol=1e-9)
+    np.testing.assert_allclose(scene.nodes[5].pose[:3, 3], expected, atol=GOLDEN_ATOL_M)
     assert all(node.visible for node in scene.nodes)
 
 

@@ -345,11 +345,14 @@ def test_legacy_sensor_is_unchanged():
     for name in ("labels", "bar_index"):
         digest = hashlib.sha256(getattr(scene, name).tobytes()).hexdigest()[:16]
         assert digest == expected[f"{name}_sha256"]
-    assert math.isclose(float(np.abs(scene.points).sum()), expected["abs_sum_m"], rel_tol=1e-12)
+    # raycasts and sums round differently on other CPUs' vector units (seen: 5e-9 relative);
+    # a changed scene moves them by far more
+    assert math.isclose(float(np.abs(scene.points).sum()), expected["abs_sum_m"], rel_tol=1e-7)
     color_sum = float(scene.colors.astype(float).sum())
-    assert math.isclose(color_sum, expected["color_sum"], rel_tol=1e-9)
+    # colours are quantised: a few values on a rounding edge step by a level (seen: 4e-6)
+    assert math.isclose(color_sum, expected["color_sum"], rel_tol=1e-5)
     samples = scene.points[[0, len(scene.points) // 2, -1]]
-    np.testing.assert_allclose(samples, expected["samples_m"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(samples, expected["samples_m"], rtol=0, atol=1e-7)
 
 
 def test_generate_cli_writes_sensor_scans_in_millimetres(tmp_path, capsys):
