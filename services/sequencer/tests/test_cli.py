@@ -90,3 +90,38 @@ def test_events_and_plans_read_as_one_line_each():
     node.update(needs_review=True, review_reasons=["partial node (one arm hidden)"])
     plan = format_plan({"status": "succeeded", "result": result, "timings": {"stages_ms": {}}})
     assert "0.50  partial node (one arm hidden)" in plan and "1 of 1 poses need review" in plan
+
+
+def test_submit_passes_the_bag_and_e57_picks_on_as_scan_options():
+    argv = ["submit", "cell.mcap", "--topic", "/cam/points", "--message", "3"]
+    assert job_params(parse(register_submit, argv)) == {
+        "scan_options": {"topic": "/cam/points", "message": 3}
+    }
+    e57 = job_params(parse(register_submit, ["submit", "site.e57", "--scan", "1"]))
+    assert e57 == {"scan_options": {"scan": 1}}
+    assert "scan_options" not in job_params(parse(register_submit, ["submit", "s.ply"]))
+
+
+def test_the_client_sends_a_depth_image_with_its_intrinsics_file(tmp_path):
+    # a stand-in API inside this unit test of the client: it records the multipart fields
+    import httpx
+
+    from rebartie.sequencer.client import ApiError, SequencerClient
+
+    sent = {}
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        body = request.read()
+        sent["fields"] = [
+            name for name in (b"scan", b"intrinsics") if b'name="' + name + b'"' in body
+        ]
+        return httpx.Response(202, json={"id": "j1", "status": "queued"})
+
+    depth, camera = tmp_path / "depth.png", tmp_path / "camera.yaml"
+    depth.write_bytes(b"png"), camera.write_text("fx: 1")
+    client = SequencerClient("http://api")
+    client._http = httpx.Client(base_url="http://api", transport=httpx.MockTransport(answer))
+    assert client.submit(depth, intrinsics=camera)["id"] == "j1"
+    assert sent["fields"] == [b"scan", b"intrinsics"]
+    with pytest.raises(ApiError, match="no such file"):
+        client.submit(depth, intrinsics=tmp_path / "missing.yaml")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from rebartie.sequencer.settings import SequencerSettings
 from rebartie.shared.errors import RebartieError
+from rebartie.shared.scan_io.options import add_scan_options
 from rebartie.shared.scan_io.units import UNIT_CHOICES
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -93,7 +94,9 @@ def run_sequencer(args: argparse.Namespace) -> int:
 def register_submit(subparsers: argparse._SubParsersAction) -> None:
     """`rebartie submit SCAN`: send a scan to the job API."""
     parser = subparsers.add_parser("submit", help="submit a scan to a running sequencer")
-    parser.add_argument("scan", type=Path, help=".ply, .pcd, .xyz or .npz")
+    parser.add_argument(
+        "scan_path", type=Path, metavar="SCAN", help="any scan the API takes (rebartie plan --help)"
+    )
     parser.add_argument("--url", default=DEFAULT_URL, help=f"the job API (default {DEFAULT_URL})")
     parser.add_argument(
         "--api-key",
@@ -114,6 +117,7 @@ def register_submit(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--idempotency-key", help="resubmitting with it returns the same job")
     parser.add_argument("--recording", type=Path, help="with --wait: save the .rrd here")
     parser.add_argument("--json", action="store_true", help="print the final job as JSON")
+    add_scan_options(parser)
     parser.set_defaults(func=run_submit)
 
 
@@ -128,7 +132,19 @@ def job_params(args: argparse.Namespace) -> dict:
     for name in ("order", "seed", "n_samples", "units"):
         if getattr(args, name) is not None:
             params[name] = getattr(args, name)
+    selection = _scan_selection(args)
+    if selection:
+        params["scan_options"] = selection
     return params
+
+
+def _scan_selection(args: argparse.Namespace) -> dict:
+    """The job's `scan_options` from --topic, --message, --time and --scan (the set ones)."""
+    picked = {name: getattr(args, name, None) for name in ("topic", "message", "time_s")}
+    selection = {name: value for name, value in picked.items() if value is not None}
+    if getattr(args, "scan", 0):
+        selection["scan"] = args.scan
+    return selection
 
 
 def _finished(client, job_id: str, timeout_s: float = 30.0) -> dict:
@@ -147,7 +163,9 @@ def run_submit(args: argparse.Namespace) -> int:
 
     client = SequencerClient(args.url, api_key=args.api_key)
     try:
-        job = client.submit(args.scan, job_params(args), args.idempotency_key)
+        job = client.submit(
+            args.scan_path, job_params(args), args.idempotency_key, intrinsics=args.intrinsics
+        )
         say = _stderr if args.json else print
         link = f"{args.url}/jobs/{job['id']}"
         say(f"job {job['id']} {job['status']} ({job['scan']['points']} points): {link}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -49,16 +50,25 @@ class SequencerClient:
         return response
 
     def submit(
-        self, scan: str | Path, params: dict | None = None, idempotency_key: str | None = None
+        self,
+        scan: str | Path,
+        params: dict | None = None,
+        idempotency_key: str | None = None,
+        intrinsics: str | Path | None = None,
     ) -> dict:
-        """Queue a job for the scan file `scan`; the job as the API shows it."""
-        scan = Path(scan)
-        if not scan.is_file():
-            raise ApiError(f"{scan}: no such file")
+        """Queue a job for the scan file `scan` (a depth image with its camera file
+        `intrinsics`); the job as the API shows it."""
+        paths = {"scan": Path(scan)} | ({"intrinsics": Path(intrinsics)} if intrinsics else {})
+        for path in paths.values():
+            if not path.is_file():
+                raise ApiError(f"{path}: no such file")
         headers = {"Idempotency-Key": idempotency_key} if idempotency_key else {}
         form = {"params": json.dumps(params)} if params else {}
-        with scan.open("rb") as handle:
-            files = {"scan": (scan.name, handle)}
+        with ExitStack() as stack:
+            files = {
+                field: (path.name, stack.enter_context(path.open("rb")))
+                for field, path in paths.items()
+            }
             return self._send("POST", "/jobs", files=files, data=form, headers=headers).json()
 
     def job(self, job_id: str) -> dict:
