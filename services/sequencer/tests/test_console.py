@@ -180,6 +180,9 @@ def test_an_operator_plans_a_scan_reviews_it_and_downloads_the_plan(open_page, s
     plan = skip_and_download(page, 1, tmp_path)
     assert [node["index"] for node in plan["nodes"]] == [0, 2, 3]
     assert [node["index"] for node in plan["skipped"]] == [1]
+    # the saved review is in the recording: the view loads it again and draws
+    assert "review=" in (page.get_attribute("#viewer", "src") or "")
+    assert drawn_share(page) > DRAWN_SHARE, "the 3D view drew nothing after the review"
     page.screenshot(path=tmp_path / "console-desktop.png", full_page=True)
 
 

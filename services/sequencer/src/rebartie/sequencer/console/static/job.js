@@ -141,6 +141,8 @@ export async function renderJob(root, jobId, signal) {
       pending = structuredClone(decisions.nodes);
       saveMessage.textContent = `Review saved ${when(decisions.updated_at)}`;
       saveMessage.className = "form-message ok";
+      // the recording now holds the review layer: load it again
+      viewer.src = `/console/viewer.html?job=${jobId}&review=${encodeURIComponent(decisions.updated_at)}`;
       draw();
     } catch (error) {
       if (!(error instanceof ApiError) || error.status === 401) throw error;
