@@ -13,9 +13,18 @@ middle (the chord direction), so that frames and checks treat it as any crossing
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from rebartie.perception.crossing import BarFit, CrossingFit, distance_to_axis, surface_tolerance
+from rebartie.perception.crossing import (
+    BarFit,
+    CrossingFit,
+    count_arms,
+    distance_to_axis,
+    is_round,
+    surface_tolerance,
+)
 from rebartie.perception.geometry import cross3, principal_axes
 from rebartie.perception.scale import uniform_width
 
@@ -47,11 +56,7 @@ def fit_corner(
 
 def _round_bars(fit: CrossingFit, noise_m: float) -> list[BarFit]:
     """The bars of a fit that are round, the smoother first."""
-    round_bars = [
-        bar
-        for bar in fit.bars
-        if bar.residual_m <= surface_tolerance(bar.radius, noise_m) and bar.inliers >= 0.6
-    ]
+    round_bars = [bar for bar in fit.bars if is_round(bar, noise_m)]
     return sorted(round_bars, key=lambda bar: bar.residual_m)
 
 
@@ -177,19 +182,7 @@ def _corner_fit(
     on_bar = np.abs(distance_to_axis(points, straight) - straight.radius) < surface_tolerance(
         straight.radius, noise_m
     )
-    reach = straight.radius + radius
-    bar_arms = int((on_bar & (along > reach)).sum() >= 3) + int(
-        (on_bar & (along < -reach)).sum() >= 3
-    )
-    bar = BarFit(
-        straight.point,
-        straight.direction,
-        straight.radius,
-        straight.residual_m,
-        straight.inliers,
-        straight.count,
-        bar_arms,
-    )
+    bar = replace(straight, arms=count_arms(along[on_bar], straight.radius + radius, 3))
     approach = outward if outward @ normal >= 0 else -outward
     explained = _explained(points, center, bar, foot, radius, noise_m)
     return CrossingFit(center, approach, (bar, stirrup), gap, explained, 0.0)

@@ -414,6 +414,15 @@ def distance_to_axis(points: np.ndarray, bar: BarFit) -> np.ndarray:
     return np.linalg.norm(relative - np.outer(relative @ bar.direction, bar.direction), axis=1)
 
 
+MIN_INLIERS = 0.6  # share of a round bar's points on its fitted surface
+
+
+def is_round(bar: BarFit, noise_m: float) -> bool:
+    """Whether a fitted bar is round: its points on its surface within the sensor's
+    tolerance, most of them inliers."""
+    return bar.residual_m <= surface_tolerance(bar.radius, noise_m) and bar.inliers >= MIN_INLIERS
+
+
 def surface_tolerance(radius_m: float, noise_m: float) -> float:
     """How far (metres) a point of a bar of `radius_m` may lie off its fitted surface, for a
     sensor noise `noise_m`: three noise deviations, a tenth of the radius for shape

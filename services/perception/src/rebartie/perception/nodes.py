@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from rebartie.perception.clustering import dbscan_labels
 from rebartie.perception.corners import fit_corner
-from rebartie.perception.crossing import CrossingFit, fit_crossing, surface_tolerance
+from rebartie.perception.crossing import CrossingFit, fit_crossing, is_round
 from rebartie.perception.params import PerceptionParams
 
 
@@ -72,10 +72,7 @@ def check_fit(
     reach = params.fit_radius_factor * diameter_m
     if not np.all((radii > 0.25 * diameter_m / 2) & (radii < 2.0 * diameter_m / 2)):
         return "bar size", ()
-    if any(
-        bar.residual_m > surface_tolerance(bar.radius, noise_m) or bar.inliers < 0.6
-        for bar in fit.bars
-    ):
+    if not all(is_round(bar, noise_m) for bar in fit.bars):
         return "not round bars", ()
     if abs(fit.bars[0].direction @ fit.bars[1].direction) > np.cos(np.radians(MIN_NODE_DEG)):
         return "bars nearly parallel", ()

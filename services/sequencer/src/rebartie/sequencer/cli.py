@@ -13,7 +13,7 @@ from pathlib import Path
 
 from rebartie.sequencer.settings import SequencerSettings
 from rebartie.shared.errors import RebartieError
-from rebartie.shared.scan_io.options import add_scan_options
+from rebartie.shared.scan_io.options import add_scan_options, scan_options
 from rebartie.shared.scan_io.units import UNIT_CHOICES
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -140,11 +140,14 @@ def job_params(args: argparse.Namespace) -> dict:
 
 def _scan_selection(args: argparse.Namespace) -> dict:
     """The job's `scan_options` from --topic, --message, --time and --scan (the set ones)."""
-    picked = {name: getattr(args, name, None) for name in ("topic", "message", "time_s")}
-    selection = {name: value for name, value in picked.items() if value is not None}
-    if getattr(args, "scan", 0):
-        selection["scan"] = args.scan
-    return selection
+    options = scan_options(args)
+    picked = {
+        "topic": options.topic,
+        "message": options.message,
+        "time_s": options.time_s,
+        "scan": options.scan or None,  # 0, the default, is not sent
+    }
+    return {name: value for name, value in picked.items() if value is not None}
 
 
 def _finished(client, job_id: str, timeout_s: float = 30.0) -> dict:
