@@ -14,6 +14,7 @@ from rebartie.pose_sampler.diffusion import DiffusionSchedule
 from rebartie.shared import NODE_CROP_RADIUS_M
 
 MODEL_NAMES = ("node", "predetect")
+CONTEXTS = ("crop", "scene")
 
 
 def gun_keypoints(reach_m: float, behind_m: float, body_m: float, between: bool = True) -> tuple:
@@ -88,9 +89,15 @@ class DataConfig:
     voxel_m: float = 0.005
     max_points: int = 400
     crop_radius_m: float | None = NODE_CROP_RADIUS_M  # None: the whole scene
+    # "crop": the cloud the caller gives (perception's rebar crop); "scene": every scan
+    # point within crop_radius_m of the node center, obstacles and formwork included, so a
+    # model taught on real scans sees what made the demonstrator turn the gun
+    context: str = "crop"
 
     def __post_init__(self) -> None:
         _positive(self, "voxel_m", "max_points")
+        if self.context not in CONTEXTS:
+            raise ValueError(f"DataConfig.context: one of {CONTEXTS}, not {self.context!r}")
         if self.crop_radius_m is not None:
             _positive(self, "crop_radius_m")
 
@@ -117,10 +124,24 @@ class SamplingConfig:
     # the node model lands up to ~12 mm off on some crops (every sample alike), while the
     # next node of a mesh is at least 100 mm away
     anchor_m: float | None = 0.02
+    # the demonstrated tying poses relative to their node's bar frame (xyzw quaternions;
+    # module `taught`); empty: the habit of the simulator's demonstrations, normal and
+    # bisector, which the review settles every pose on
+    taught_quats_xyzw: tuple[tuple[float, float, float, float], ...] = ()
+    # a pose relative to its node within this of taught ones takes their mean (the bars'
+    # frame is fitted to a fraction of a degree, the model's own turn to a few degrees)
+    snap_rad: float = 0.21
 
     def __post_init__(self) -> None:
         _positive(self, "n_samples", "views", "n_steps", "step_fraction", "symmetry_order")
-        _positive(self, "agree_m", "agree_rad")
+        _positive(self, "agree_m", "agree_rad", "snap_rad")
+        self.taught_quats_xyzw = tuple(tuple(float(c) for c in q) for q in self.taught_quats_xyzw)
+        if any(
+            len(q) != 4 or abs(sum(c * c for c in q) - 1.0) > 1e-3 for q in self.taught_quats_xyzw
+        ):
+            raise ValueError(
+                "SamplingConfig.taught_quats_xyzw must hold unit quaternions (x, y, z, w)"
+            )
         if self.anchor_m is not None:
             _positive(self, "anchor_m")
         if self.refine_steps < 0 or self.temperature < 0:
@@ -146,6 +167,10 @@ class TrainConfig:
     center_jitter_m: float = 0.004  # crops are cut around jittered truth centers
     point_jitter_m: float = 0.0005
     max_dropout: float = 0.3  # up to this fraction of the points is dropped per step
+    demos_dir: str | None = None  # the user's demonstrations (`demos`), instead of `suite`
+    # start from the committed checkpoint of this model (None: from scratch): it already
+    # finds the bars and the camera side, a few hundred steps teach it the habit
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         _positive(self, "demos", "steps", "demos_per_step", "poses_per_demo", "learning_rate")
@@ -184,6 +209,8 @@ class SamplerModelConfig:
                 raise ValueError(f"unknown keys in {key}: {sorted(set(section) - known)}")
             if key == "model" and "keypoints_m" in section:
                 section["keypoints_m"] = tuple(tuple(p) for p in section["keypoints_m"])
+            if key == "sampling" and "taught_quats_xyzw" in section:
+                section["taught_quats_xyzw"] = tuple(map(tuple, section["taught_quats_xyzw"]))
             values[key] = kind(**section)
         return cls(**values)
 

@@ -36,7 +36,7 @@ from rebartie.pose_sampler.confidence import (
 from rebartie.pose_sampler.configuration import SamplerModelConfig
 from rebartie.pose_sampler.graph import pad_clouds
 from rebartie.pose_sampler.langevin import annealed_langevin, random_rotations
-from rebartie.pose_sampler.preprocess import checked_cloud, model_input
+from rebartie.pose_sampler.preprocess import checked_cloud, crop_ball, model_input
 from rebartie.pose_sampler.ranking import (
     agreeing_fraction,
     agreement_scores,
@@ -47,12 +47,18 @@ from rebartie.pose_sampler.review import (
     GeometryCheck,
     PoseEvidence,
     PoseReview,
+    ReviewBounds,
     camera_side_fraction,
+    facing_camera_side,
     review_pose,
     settle_on_geometry,
+    within_bounds,
 )
 from rebartie.pose_sampler.score_model import ScoreModel
+from rebartie.pose_sampler.taught import relative_rotation, snap_to_taught, taught_rotations
 from rebartie.shared import se3
+
+MIN_CONTEXT_POINTS = 10  # fewer scene points round a node: the model sees its crop
 
 
 @dataclass(frozen=True)
@@ -173,10 +179,28 @@ class PoseSampler:
         sampling = self.config.sampling
         if n_samples is not None:
             sampling = dataclasses.replace(sampling, n_samples=n_samples)
-        samples = self._langevin(clouds, sampling, seed)
+        samples = self._langevin(self._context(clouds, scenes, centers), sampling, seed)
         trees = scene_trees(clouds if scenes is None else scenes)
         nodes = zip(samples, clouds, trees, centers, geometry, flags, strict=True)
         return [self._estimate(*node, sampling) for node in nodes]
+
+    def _context(
+        self,
+        clouds: list[np.ndarray],
+        scenes: list[np.ndarray] | None,
+        centers: list[np.ndarray | None],
+    ) -> list[np.ndarray]:
+        """What the model sees of each node: its cloud, or (`data.context == "scene"`) the
+        scene's points within the crop radius of its center, obstacles included."""
+        data = self.config.data
+        if data.context != "scene" or scenes is None or data.crop_radius_m is None:
+            return clouds
+        out = []
+        for cloud, scene, center in zip(clouds, scenes, centers, strict=True):
+            around = cloud.mean(0) if center is None else center
+            local = crop_ball(checked_cloud(scene, "scene"), around, data.crop_radius_m)
+            out.append(local if len(local) >= MIN_CONTEXT_POINTS else cloud)
+        return out
 
     def _inputs(self, clouds: list[np.ndarray], views: int, seed: int) -> _Inputs:
         """Each cloud seen from `views` random rotations about its mean, downsampled.
@@ -315,6 +339,8 @@ class PoseSampler:
         """The consensus of sample `index`, refined on the bars, anchored, settled on the
         node's frame, with the gun's clearance at that pose."""
         model_pose = consensus_pose(samples, index, *_agreement(sampling))
+        if sampling.taught_quats_xyzw and frame is not None:
+            return self._taught_candidate(index, model_pose, cloud, scene, anchor, frame, sampling)
         refined = refine_on_bars(model_pose, cloud) if sampling.refine_on_bars else None
         turned = model_pose if refined is None else refined
         turn = symmetric_angles(turned[:3, :3], model_pose[:3, :3], sampling.symmetry_order)
@@ -343,6 +369,54 @@ class PoseSampler:
             anchored=anchored,
             refine_turn_rad=float(turn),
         )
+
+    def _taught_candidate(self, index, model_pose, cloud, scene, anchor, frame, sampling):
+        """The model's pose relative to the node's bar frame (perception's frame refined on
+        the crop's bars), snapped onto the taught relative poses near it, applied in that
+        frame at the node center (module `taught`); clearance at that pose."""
+        bars = _bar_frame(frame, cloud) if sampling.refine_on_bars else None
+        node_frame = frame if bars is None else bars
+        sided, flipped = facing_camera_side(model_pose, frame)
+        relative = relative_rotation(node_frame, sided)
+        taught = taught_rotations(sampling.taught_quats_xyzw)
+        applied, offset = snap_to_taught(
+            relative, taught, sampling.snap_rad, sampling.symmetry_order
+        )
+        anchored = anchor is not None and (
+            sampling.anchor_m is None
+            or np.linalg.norm(model_pose[:3, 3] - anchor) <= sampling.anchor_m
+        )
+        position = anchor if anchor is not None else model_pose[:3, 3]
+        final = se3.make_transform(node_frame[:3, :3] @ applied, position)
+        check = GeometryCheck(
+            final,
+            flipped,
+            offset_rad=offset,
+            tilt_rad=0.0,
+            corrected=offset <= sampling.snap_rad,
+            refined=bars is not None,
+        )
+        clearance = float(self.clearance.clearance_m(scene, final[None])[0])
+        return _Candidate(
+            index=index,
+            model_pose=model_pose,
+            pose=final,
+            check=check,
+            clearance_m=clearance,
+            collides=bool(self.clearance.collides(clearance)),
+            refined=bars is not None,
+            anchored=bool(anchored),
+            refine_turn_rad=float(offset),
+        )
+
+
+def _bar_frame(frame: np.ndarray, cloud: np.ndarray) -> np.ndarray | None:
+    """Perception's node `frame (4, 4)` refined on the bars of `cloud (N, 3)`, when that
+    stays on the same pair of bars near the frame's normal (else None)."""
+    refined = refine_on_bars(frame, cloud)
+    if refined is None or not within_bounds(refined, frame, ReviewBounds()):
+        return None
+    return refined
 
 
 @dataclass(frozen=True)
@@ -467,7 +541,9 @@ def load_sampler(
     """A `PoseSampler` for the committed checkpoint of `model`, or the one in `checkpoint`."""
     folder = committed_checkpoint(model) if checkpoint is None else Path(checkpoint)
     score_model, config = load_checkpoint(folder, device)
-    return PoseSampler(score_model, config, device, node_calibration(model))
+    # the calibration was fitted on the default habit's evidence: a taught model has none
+    calibration = None if config.sampling.taught_quats_xyzw else node_calibration(model)
+    return PoseSampler(score_model, config, device, calibration)
 
 
 def node_calibration(model: str) -> ConfidenceCalibration | None:

@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,20 @@ def _learning_rate(config: SamplerModelConfig, step: int) -> float:
     return train.final_learning_rate + (train.learning_rate - train.final_learning_rate) * cosine
 
 
+def initial_weights(config: SamplerModelConfig) -> dict:
+    """The committed checkpoint's weights of `config.train.init_from`; CheckpointError when
+    its architecture is not `config.model`'s."""
+    from safetensors.torch import load_file
+
+    from rebartie.pose_sampler.checkpoint import CheckpointError, committed_checkpoint, read_config
+
+    folder = committed_checkpoint(config.train.init_from)
+    committed, _ = read_config(folder)
+    if committed.model != config.model or committed.diffusion != config.diffusion:
+        raise CheckpointError(f"cannot start from {folder}: its model or diffusion differs")
+    return load_file(str(folder / "model.safetensors"))
+
+
 class Trainer:
     """Denoising score matching of a `ScoreModel` on demonstrations (float32, one device)."""
 
@@ -100,7 +115,10 @@ class Trainer:
         torch.manual_seed(config.train.seed)
         self.rng = np.random.default_rng(config.train.seed)
         self.config, self.demos, self.device = config, demos, torch.device(device)
-        self.model = ScoreModel(config.model, config.diffusion).to(torch.float32).to(self.device)
+        self.model = ScoreModel(config.model, config.diffusion).to(torch.float32)
+        if config.train.init_from is not None:
+            self.model.load_state_dict(initial_weights(config))
+        self.model = self.model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.train.learning_rate)
 
     def batch(self) -> tuple[list[np.ndarray], torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -171,6 +189,7 @@ def train(
         summary = {"train_seconds": records[-1]["seconds"], "final_loss": records[-1]["loss"]}
         summary["train_cpu_seconds"] = records[-1]["cpu_seconds"]
         summary |= {"demos": len(demos), "torch_threads": torch.get_num_threads()}
+        summary["trained_at"] = datetime.now(UTC).isoformat(timespec="seconds")
         save_checkpoint(out_dir, trainer.model, config, summary)
         lines = "".join(json.dumps(r) + "\n" for r in records)
         (Path(out_dir) / LOG_FILE).write_text(lines)

@@ -83,12 +83,16 @@ class Scene:
         return self.camera.pose
 
 
-def generate_scene(spec: SceneSpec) -> Scene:
-    """Build, place and scan the scene `spec` describes; same spec, same arrays."""
+def generate_scene(spec: SceneSpec, placed: tuple[Obstacle, ...] = ()) -> Scene:
+    """Build, place and scan the scene `spec` describes; same spec, same arrays.
+
+    `placed`: obstacles given in the mesh frame (a wall or a pipe beside a node, as the
+    demonstration scenarios set them), added to those the spec draws."""
     obstacle_rng, color_rng, sensor_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(3)
     )
     crossings, bars, obstacles, camera, mesh_pose = _lay_out(layout_spec(spec), obstacle_rng)
+    obstacles = obstacles + [obstacle.moved(mesh_pose) for obstacle in placed]
     meshes = [bar_mesh(bar) for bar in bars] + [obstacle.mesh() for obstacle in obstacles]
     profile = sensor_profile(spec.sensor)
     if profile is not None:  # a real sensor's pixels, whatever the view was fitted with

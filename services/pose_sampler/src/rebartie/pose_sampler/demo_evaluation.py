@@ -1,0 +1,227 @@
+"""`rebartie eval demos`: models taught by demonstrations against geometry alone.
+
+For each scenario of `rebartie.shared.scene.demo_scenarios` (a saddle tie, an approach
+tilted away from a formwork lip, a gun swung away from a post) the whole pipeline runs on
+held-out scenes: pre-detection, perception, and the scenario's model (a checkpoint trained
+by `rebartie train --demos-dir` on the scenario's 10 demonstrations) on perception's node,
+with the scan as its context. Each pose is scored against the demonstrated habit at that
+node: success within 5 mm and 10 degrees (over the node's symmetries); the gun's clearance
+against the scan. Baselines: perception's node frame (geometry alone) and the model's own
+consensus before the bar frame and the taught poses (`model, raw`). Writes
+`reports/demos.md` and one picture per scenario (`reports/demos_<scenario>.png`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rebartie.shared import metrics
+
+METHODS = ("model", "model, raw", "perception frame")
+STRICT_MM, STRICT_DEG = 5.0, 10.0
+
+
+@dataclass
+class ScenarioResult:
+    """Per method: position (mm), angle (deg) and clearance (mm) errors of every held-out
+    node, plus nodes perception missed and the first scene's poses for a picture."""
+
+    scenario: str
+    position_mm: dict[str, list[float]] = field(default_factory=dict)
+    angle_deg: dict[str, list[float]] = field(default_factory=dict)
+    clearance_mm: dict[str, list[float]] = field(default_factory=dict)
+    missed: int = 0
+    scenes: int = 0
+    seconds: list[float] = field(default_factory=list)
+    picture: dict | None = None
+
+    def add(self, method: str, pose: np.ndarray, truth: np.ndarray, clearance_m: float) -> None:
+        score = metrics.score_poses(pose[None], truth[None])
+        self.position_mm.setdefault(method, []).append(float(score.position_mm[0]))
+        self.angle_deg.setdefault(method, []).append(float(score.angle_deg[0]))
+        self.clearance_mm.setdefault(method, []).append(1000.0 * clearance_m)
+
+    def success(self, method: str) -> float:
+        """Share of held-out nodes within 5 mm and 10 degrees (missed nodes fail)."""
+        position = np.array(self.position_mm.get(method, []))
+        angle = np.array(self.angle_deg.get(method, []))
+        hits = np.count_nonzero((position <= STRICT_MM) & (angle <= STRICT_DEG))
+        return hits / max(self.scenes, 1)
+
+    def collision_free(self, method: str, min_clearance_mm: float) -> float:
+        clearance = np.array(self.clearance_mm.get(method, []))
+        return float(np.mean(clearance >= min_clearance_mm)) if len(clearance) else 0.0
+
+
+def evaluate_scenario(scenario: str, checkpoint: Path, args, predetect) -> ScenarioResult:
+    """Run the pipeline on `args.count` held-out scenes of `scenario` with its model."""
+    import time
+
+    from rebartie.perception import perceive
+    from rebartie.pose_sampler.clearance import GunClearance
+    from rebartie.pose_sampler.sampler import load_sampler
+    from rebartie.shared.scene.demo_scenarios import TEST_FIRST, scenario_scene
+
+    sampler = load_sampler("node", args.device, checkpoint)
+    gun, result = GunClearance(), ScenarioResult(scenario)
+    for index in range(TEST_FIRST, TEST_FIRST + args.count):
+        demo = scenario_scene(scenario, index)
+        points = demo.scene.points
+        result.scenes += 1
+        t_prev = predetect.sample([points], seed=args.seed)[0].pose
+        perception = perceive(points, t_prev=t_prev)
+        match = metrics.match_nodes(demo.pose[None, :3, 3], perception.centers)
+        if not len(match.detected_index):
+            result.missed += 1
+            continue
+        node = perception.nodes[match.detected_index[0]]
+        start = time.perf_counter()
+        estimate = sampler.sample(
+            [node.crop], seed=args.seed, scenes=[points], anchors=node.center[None],
+            frames=node.frame[None], node_flags=[node.flags],
+        )[0]  # fmt: skip
+        result.seconds.append(time.perf_counter() - start)
+        tree = cKDTree(points)
+        raw = estimate.model_pose.copy()
+        raw[:3, 3] = node.center
+        poses = {"model": estimate.pose, "model, raw": raw, "perception frame": node.frame}
+        for method, pose in poses.items():
+            clearance = float(gun.clearance_m(tree, pose[None])[0])
+            result.add(method, pose, demo.pose, clearance)
+        if result.picture is None:
+            result.picture = {"points": points, "taught": demo.pose, **poses}
+    return result
+
+
+def summary_rows(results: list[ScenarioResult], min_clearance_mm: float) -> list[str]:
+    """Markdown table rows: scenario, method, success, errors, clearance."""
+    rows = []
+    for result in results:
+        for method in METHODS:
+            angle = np.array(result.angle_deg.get(method, [np.nan]))
+            position = np.array(result.position_mm.get(method, [np.nan]))
+            clearance = np.array(result.clearance_mm.get(method, [np.nan]))
+            rows.append(
+                f"| {result.scenario} | {method} | {100 * result.success(method):.1f}% "
+                f"| {np.median(position):.2f} / {np.max(position):.2f} "
+                f"| {np.median(angle):.1f} / {np.percentile(angle, 90):.1f} / {np.max(angle):.1f} "
+                f"| {100 * result.collision_free(method, min_clearance_mm):.1f}% "
+                f"| {np.median(clearance):.1f} / {np.min(clearance):.1f} "
+                f"| {result.scenes - result.missed} / {result.scenes} |"
+            )
+    return rows
+
+
+def draw_picture(result: ScenarioResult, path: Path) -> None:
+    """The first held-out scene around its node, seen along the node normal and from the
+    side, with the gun at the taught pose (green), the model's (red) and geometry's (grey)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rebartie.shared import se3
+    from rebartie.shared.gun import gun_points
+
+    picture = result.picture
+    if picture is None:
+        return
+    taught = picture["taught"]
+    to_node = se3.invert(taught.copy())
+    to_node[:3, :3] = picture["perception frame"][:3, :3].T  # axes of the node's frame
+    to_node[:3, 3] = -to_node[:3, :3] @ taught[:3, 3]
+    points = se3.transform_points(to_node, picture["points"])
+    points = points[np.linalg.norm(points, axis=1) < 0.3]
+    gun = gun_points(0.006)
+    figure, axes = plt.subplots(1, 2, figsize=(10, 5))
+    views = [(0, 1, "along the node normal"), (0, 2, "from the side")]
+    for ax, (a, b, title) in zip(axes, views, strict=True):
+        ax.scatter(points[:, a], points[:, b], s=0.5, c="0.6")
+        for name, colour in (("perception frame", "0.3"), ("taught", "green"), ("model", "red")):
+            placed = se3.transform_points(to_node @ picture[name], gun)
+            ax.scatter(placed[:, a], placed[:, b], s=1, c=colour, alpha=0.5, label=name)
+        ax.set_aspect("equal")
+        ax.set_title(f"{result.scenario}: {title}")
+        ax.set_xlabel("x of the node frame (m)")
+        ax.set_ylabel(("y" if b == 1 else "z") + " of the node frame (m)")
+    axes[0].legend(loc="upper right", markerscale=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `rebartie eval demos`."""
+    parser = subparsers.add_parser(
+        "demos",
+        help="models taught by demonstrations against geometry alone (reports/demos.md)",
+        description=__doc__.split("\n\n")[1],
+    )
+    parser.add_argument("--scenario", default="saddle,tilted,obstacle")
+    parser.add_argument(
+        "--models", type=Path, default=Path("reports/demos/models"),
+        help="folder with one checkpoint folder per scenario",
+    )  # fmt: skip
+    parser.add_argument("--count", type=int, default=40, help="held-out scenes per scenario")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--out", type=Path, default=Path("reports"))
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate each scenario's model, print a line per method, write the report."""
+    from rebartie.pose_sampler.sampler import load_sampler
+
+    predetect = load_sampler("predetect", args.device)
+    results = []
+    for scenario in args.scenario.split(","):
+        result = evaluate_scenario(scenario, args.models / scenario, args, predetect)
+        results.append(result)
+        for method in METHODS:
+            print(f"{scenario:9s} {method:17s} success {100 * result.success(method):5.1f}%")
+    write_report(results, args)
+    print(f"report: {args.out / 'demos.md'}")
+    return 0
+
+
+def write_report(results: list[ScenarioResult], args) -> None:
+    """`demos.md` (the table, how it was made) and a picture per scenario."""
+    from rebartie.pose_sampler.clearance import GunClearance
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    min_mm = 1000.0 * GunClearance().min_clearance_m
+    lines = [
+        "# Demonstrations that teach what geometry cannot",
+        "",
+        f"`rebartie eval demos --count {args.count} --seed {args.seed}` (models in "
+        f"`{args.models}`, trained by `rebartie train --model node --demos-dir` on each "
+        "scenario's 10 demonstrations). Held-out scenes 100 onwards, the whole pipeline "
+        "(pre-detection, perception, the model with the scan as context). Success: within "
+        f"{STRICT_MM:.0f} mm and {STRICT_DEG:.0f} degrees of the demonstrated habit at the "
+        f"node (over its symmetries); collision-free: gun clearance >= {min_mm:.0f} mm.",
+        "",
+        "| scenario | method | success 5 mm / 10 deg | position mm median / max "
+        "| angle deg median / p90 / max | collision-free | clearance mm median / min "
+        "| nodes found |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        *summary_rows(results, min_mm),
+        "",
+    ]
+    for result in results:
+        picture = args.out / f"demos_{result.scenario}.png"
+        draw_picture(result, picture)
+        seconds = np.median(result.seconds) if result.seconds else float("nan")
+        lines += [
+            f"![{result.scenario}: taught pose (green), model (red), geometry (grey)]"
+            f"({picture.name})",
+            "",
+            f"{result.scenario}: sampling {seconds:.2f} s per node (median).",
+            "",
+        ]
+    (args.out / "demos.md").write_text("\n".join(lines) + "\n")
