@@ -109,6 +109,8 @@ Transforms = Annotated[np.ndarray, ArraySpec("float64", (None, 4, 4), finite=Tru
 Vector3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 JobId = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:-]+$")]
 SamplerModel = Literal["predetect", "node"]
+# a model of the sampler's model folder, by name (a folder name: no path, no dots first)
+MODEL_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 
 
 class Pose(BaseModel):
@@ -321,6 +323,8 @@ class SampleRequest(Message):
     node_flags: list[list[str]] | None = None
     n_samples: int | None = Field(None, ge=1, le=4096)
     seed: int | None = Field(None, ge=0, lt=2**63)
+    # a taught model of the sampler's model folder in place of `model`'s own (None)
+    checkpoint: str | None = Field(None, pattern=MODEL_NAME_PATTERN)
 
     @model_validator(mode="after")
     def _one_per_cloud(self) -> SampleRequest:
@@ -369,6 +373,7 @@ class SampleReply(Message):
     model: SamplerModel
     poses: list[SampledPose]
     timings_ms: dict[str, NonNegativeFloat] = Field(default_factory=dict)
+    checkpoint: str | None = Field(None, pattern=MODEL_NAME_PATTERN)  # the model that answered
 
 
 class ErrorReply(Message):
@@ -380,7 +385,39 @@ class ErrorReply(Message):
     service: str = Field(min_length=1, max_length=64)
 
 
+class ModelInfo(BaseModel):
+    """One taught node model of a sampler's model folder: its `name` (a job's `model`),
+    how many `demonstrations` taught it, when it was trained (`trained_at`, ISO 8601 UTC),
+    the folder of demonstrations (`demos_dir`) and whether it holds a taught habit."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(pattern=MODEL_NAME_PATTERN)
+    demonstrations: int | None = None
+    trained_at: str | None = None
+    demos_dir: str | None = None
+    taught: bool = False
+
+
+class ModelsRequest(Message):
+    """List the sampler's taught models (`rebartie/pose_sampler/models`)."""
+
+
+class ModelsReply(Message):
+    """The sampler's taught models, by name."""
+
+    models: list[ModelInfo]
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.__name__: cls
-    for cls in (PerceptionRequest, PerceptionReply, SampleRequest, SampleReply, ErrorReply)
+    for cls in (
+        PerceptionRequest,
+        PerceptionReply,
+        SampleRequest,
+        SampleReply,
+        ErrorReply,
+        ModelsRequest,
+        ModelsReply,
+    )
 }

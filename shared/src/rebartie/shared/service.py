@@ -79,11 +79,12 @@ def serve(
     key: str,
     handler: Callable[[bytes], bytes],
     stop: threading.Event | None = None,
+    extra: dict[str, Callable[[bytes], bytes]] | None = None,
 ) -> None:
     """Serve `key` and this instance's key beside it (`bus.instance_key`, for callers that
-    spread work over replicas) with `handler`, and announce `service` alive until
-    SIGINT/SIGTERM or `stop`; the token comes after the queryables, so a caller that sees
-    it finds them."""
+    spread work over replicas) with `handler`, and `extra` keys with their handlers, and
+    announce `service` alive until SIGINT/SIGTERM or `stop`; the token comes after the
+    queryables, so a caller that sees it finds them."""
     stop = stop or _stop_on_signals()
     session = open_session(settings.bus)
     queryable = Queryable(
@@ -94,6 +95,10 @@ def serve(
         settings.workers,
         instance=settings.instance,
     )
+    others = [
+        Queryable(session, other, answer, lambda error: error_reply(service, error))
+        for other, answer in (extra or {}).items()
+    ]
     token = declare_alive(session, service, settings.instance)
     log.info("%s %s serving %s", service, settings.instance, key)
     try:
@@ -101,6 +106,8 @@ def serve(
     finally:
         token.undeclare()
         queryable.close()
+        for other in others:
+            other.close()
         session.close()
         log.info("%s %s stopped", service, settings.instance)
 

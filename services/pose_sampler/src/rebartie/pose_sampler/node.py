@@ -13,13 +13,22 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
 
 from rebartie.shared.codec import decode, encode
-from rebartie.shared.schemas import Pose, SampledPose, SampleReply, SampleRequest
+from rebartie.shared.schemas import (
+    ModelInfo,
+    ModelsReply,
+    ModelsRequest,
+    Pose,
+    SampledPose,
+    SampleReply,
+    SampleRequest,
+)
 from rebartie.shared.service import UNKNOWN_JOB, ServiceRefusal, ServiceSettings, serve
 
 if TYPE_CHECKING:  # torch loads with the sampler, not with the `rebartie` command
@@ -27,6 +36,7 @@ if TYPE_CHECKING:  # torch loads with the sampler, not with the `rebartie` comma
 
 SERVICE = "pose_sampler"
 KEY = "rebartie/pose_sampler/sample"
+MODELS_KEY = "rebartie/pose_sampler/models"
 MODELS = ("predetect", "node")
 
 log = logging.getLogger(__name__)
@@ -36,6 +46,11 @@ class PoseSamplerSettings(ServiceSettings):
     """The service's settings: the bus, and where the models run."""
 
     device: str = Field("cpu", description="torch device: cpu, cuda, cuda:1, ...")
+    models_dir: Path = Field(
+        Path("models"),
+        description="folder of taught models (checkpoint folders from `rebartie train "
+        "--demos-dir`), chosen by a job's `model` param by folder name",
+    )
     torch_threads: int | None = Field(
         None,
         ge=1,
@@ -55,9 +70,15 @@ class SampleService:
     model 1.4x and the predetect model 1.7x slower on 2 cores.
     """
 
-    def __init__(self, device: str = "cpu", checkpoints: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        device: str = "cpu",
+        checkpoints: dict[str, str] | None = None,
+        models_dir: Path | None = None,
+    ) -> None:
         self.device = device
         self.checkpoints = dict(checkpoints or {})
+        self.models_dir = Path("models") if models_dir is None else Path(models_dir)
         self._samplers: dict[str, PoseSampler] = {}
         self._lock = threading.Lock()
         self._torch = ThreadPoolExecutor(max_workers=1, thread_name_prefix="torch")
@@ -75,26 +96,69 @@ class SampleService:
             except ServiceRefusal as refusal:
                 log.warning("%s", refusal)
 
-    def sampler(self, model: str, job_id: str = UNKNOWN_JOB) -> PoseSampler:
-        """The loaded sampler of `model`; ServiceRefusal if it has no checkpoint."""
+    def sampler(
+        self, model: str, job_id: str = UNKNOWN_JOB, name: str | None = None
+    ) -> PoseSampler:
+        """The loaded sampler of `model` (or of the taught model `name` of the model
+        folder); ServiceRefusal if it has no checkpoint."""
         from rebartie.pose_sampler.checkpoint import CheckpointError
         from rebartie.pose_sampler.sampler import load_sampler
 
+        key = model if name is None else f"{model}:{name}"
         with self._lock:
-            if model not in self._samplers:
+            if key not in self._samplers:
                 try:
                     checkpoint = self.checkpoints.get(model)
-                    self._samplers[model] = self._on_torch_thread(
+                    if name is not None:
+                        checkpoint = str(self._named_checkpoint(name, job_id))
+                    self._samplers[key] = self._on_torch_thread(
                         load_sampler, model, self.device, checkpoint
                     )
                 except CheckpointError as error:
-                    message = f"no usable {model} model: {error}"
+                    message = f"no usable {name or model} model: {error}"
                     raise ServiceRefusal("model_unavailable", message, job_id) from None
-            return self._samplers[model]
+            return self._samplers[key]
+
+    def _named_checkpoint(self, name: str, job_id: str) -> Path:
+        """The folder of model `name` in the model folder; ServiceRefusal naming the
+        models there when it is not one of them."""
+        folder = self.models_dir / name
+        if not (folder / "config.json").is_file():
+            known = ", ".join(m["name"] for m in self.models()) or "none"
+            message = f"no model {name!r} in the model folder {self.models_dir} (models: {known})"
+            raise ServiceRefusal("unknown_model", message, job_id)
+        return folder
+
+    def models(self) -> list[dict]:
+        """The taught models of the model folder: name, demonstrations, training date."""
+        from rebartie.pose_sampler.checkpoint import CheckpointError, read_config
+
+        found = []
+        for folder in sorted(self.models_dir.glob("*/config.json")):
+            try:
+                config, summary = read_config(folder.parent)
+            except CheckpointError:
+                continue
+            found.append(
+                {
+                    "name": folder.parent.name,
+                    "demonstrations": summary.get("demos", config.train.demos),
+                    "trained_at": summary.get("trained_at"),
+                    "demos_dir": config.train.demos_dir,
+                    "taught": bool(config.sampling.taught_quats_xyzw),
+                }
+            )
+        return found
 
     def answer(self, payload: bytes) -> bytes:
         """The bus handler: decode a SampleRequest, respond, encode the reply."""
         return encode(self.respond(decode(payload, SampleRequest)))
+
+    def answer_models(self, payload: bytes) -> bytes:
+        """The bus handler of MODELS_KEY: the taught models of the model folder."""
+        request = decode(payload, ModelsRequest)
+        models = [ModelInfo(**info) for info in self.models()]
+        return encode(ModelsReply(job_id=request.job_id, models=models))
 
     def respond(self, request: SampleRequest) -> SampleReply:
         """Sample a tying pose for every cloud of the request."""
@@ -103,7 +167,7 @@ class SampleService:
         scenes = None
         if request.clearance_cloud is not None:
             scenes = [np.array(request.clearance_cloud)] * len(clouds)
-        sampler = self.sampler(request.model, request.job_id)
+        sampler = self.sampler(request.model, request.job_id, request.checkpoint)
         estimates = self._on_torch_thread(
             sampler.sample,
             clouds,
@@ -119,6 +183,7 @@ class SampleService:
             model=request.model,
             poses=[sampled_pose(estimate) for estimate in estimates],
             timings_ms={"sample": (time.perf_counter() - start) * 1e3},
+            checkpoint=request.checkpoint,
         )
 
 
@@ -158,7 +223,7 @@ def _run(args: argparse.Namespace) -> int:
         import torch  # here: the module itself stays light for in-process callers
 
         torch.set_num_threads(settings.torch_threads)
-    service = SampleService(settings.device)
+    service = SampleService(settings.device, models_dir=settings.models_dir)
     service.load()
-    serve(settings, SERVICE, KEY, service.answer)
+    serve(settings, SERVICE, KEY, service.answer, extra={MODELS_KEY: service.answer_models})
     return 0

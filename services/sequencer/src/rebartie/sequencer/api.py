@@ -51,6 +51,7 @@ from rebartie.sequencer.jobs import (
     JobStatus,
     JobTimings,
 )
+from rebartie.sequencer.pipeline import ServiceError
 from rebartie.sequencer.review_recording import record_review
 from rebartie.sequencer.runtime import QueueFullError, Runtime
 from rebartie.sequencer.scan_intake import (
@@ -64,6 +65,7 @@ from rebartie.shared import se3
 from rebartie.shared.errors import ScanError
 from rebartie.shared.plan_export import PLAN_FORMATS, PlanExportError, export_plan
 from rebartie.shared.scan_io import SCAN_EXTENSIONS, read_scan
+from rebartie.shared.schemas import ModelInfo
 
 log = logging.getLogger(__name__)
 router = APIRouter()
@@ -174,6 +176,7 @@ _REFUSALS = {
     413: "the upload exceeds the size limit",
     422: "a bad scan, bad params, or a malformed id, header or query",
     429: "the queue or the upload intake is full: retry after `Retry-After` seconds",
+    503: "a service the call needs is not running or did not answer",
 }
 _RETRY_AFTER = {"Retry-After": {"description": "seconds", "schema": {"type": "integer"}}}
 
@@ -549,6 +552,22 @@ def readyz(runtime: RuntimeDep) -> Readiness | JSONResponse:
     missing = runtime.readiness.missing(required)
     body = Readiness(ready=not missing, services=runtime.readiness.alive(), missing=missing)
     return body if not missing else JSONResponse(body.model_dump(), status_code=503)
+
+
+class ModelsPublic(BaseModel):
+    """The pose sampler's taught node models: a job's `params.model` names one."""
+
+    models: list[ModelInfo]
+
+
+@jobs_router.get("/models", response_model=ModelsPublic, responses=refusals(503))
+def list_models(runtime: RuntimeDep) -> ModelsPublic:
+    """The sampler's taught models with their demonstration count and training date."""
+    try:
+        reply = runtime.services.models()
+    except ServiceError as error:
+        raise HTTPException(503, str(error)) from None
+    return ModelsPublic(models=reply.models)
 
 
 router.include_router(jobs_router)

@@ -35,16 +35,21 @@ from rebartie.shared.errors import CodecError
 from rebartie.shared.schemas import (
     ErrorReply,
     Message,
+    ModelsReply,
+    ModelsRequest,
     PerceptionReply,
     PerceptionRequest,
     SampleReply,
     SampleRequest,
 )
+from rebartie.shared.service import UNKNOWN_JOB
 
 log = logging.getLogger(__name__)
 
 PERCEPTION_KEY = "rebartie/perception/nodes"
 SAMPLE_KEY = "rebartie/pose_sampler/sample"
+MODELS_KEY = "rebartie/pose_sampler/models"
+MODELS_TIMEOUT_S = 10.0
 
 M = TypeVar("M", bound=Message)
 # a dead instance's liveliness token may go a moment after its query ends: a retry sent at
@@ -100,6 +105,16 @@ class BusServices:
         with ThreadPoolExecutor(len(parts), thread_name_prefix="sample-part") as pool:
             replies = list(pool.map(sample_part, parts))
         return merge_replies(request, parts, replies)
+
+    def models(self) -> ModelsReply:
+        """The pose sampler's taught models (`rebartie/pose_sampler/models`)."""
+        self._check_alive("pose_sampler")
+        payload = encode(ModelsRequest(job_id=UNKNOWN_JOB))
+        try:  # any instance: they share the model folder
+            answer = request(self._session, MODELS_KEY, payload, MODELS_TIMEOUT_S)
+        except BusError as error:
+            raise _service_error(error, "pose_sampler", MODELS_KEY, MODELS_TIMEOUT_S, 0.0) from None
+        return _decoded(answer, ModelsReply, "pose_sampler")
 
     def close(self) -> None:
         """Let go of the dispatcher's queriers (the session stays open)."""

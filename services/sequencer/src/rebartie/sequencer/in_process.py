@@ -12,12 +12,14 @@ from contextlib import contextmanager
 
 from rebartie.sequencer.pipeline import ServiceError
 from rebartie.shared.schemas import (
+    ModelInfo,
+    ModelsReply,
     PerceptionReply,
     PerceptionRequest,
     SampleReply,
     SampleRequest,
 )
-from rebartie.shared.service import ServiceRefusal
+from rebartie.shared.service import UNKNOWN_JOB, ServiceRefusal
 
 
 def error_code(error: Exception) -> str:
@@ -33,10 +35,20 @@ class InProcessServices:
     the committed one); samplers are loaded on first use.
     """
 
-    def __init__(self, device: str = "cpu", checkpoints: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        device: str = "cpu",
+        checkpoints: dict[str, str] | None = None,
+        models_dir: str | None = None,
+    ) -> None:
         from rebartie.pose_sampler.node import SampleService
 
-        self._sampling = SampleService(device, checkpoints)
+        self._sampling = SampleService(device, checkpoints, models_dir)
+
+    def models(self) -> ModelsReply:
+        """The sampler's taught models."""
+        models = [ModelInfo(**info) for info in self._sampling.models()]
+        return ModelsReply(job_id=UNKNOWN_JOB, models=models)
 
     def predetect(self, request: SampleRequest) -> SampleReply:
         """The predetect model's pose for the whole scene."""

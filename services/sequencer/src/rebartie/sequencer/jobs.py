@@ -13,7 +13,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, field_validator, model_validator
 
-from rebartie.shared.schemas import Pose, Vector3
+from rebartie.shared.schemas import MODEL_NAME_PATTERN, Pose, Vector3
 
 JOB_ID_PATTERN = r"^[0-9a-f]{32}$"
 _JOB_ID = re.compile(JOB_ID_PATTERN)
@@ -74,7 +74,8 @@ class JobParams(BaseModel):
     repeatable; `up` the scan's up direction; `perception` perception parameters by name
     (e.g. `bar_diameter_m`); `units` the scan file's length unit: `auto` (recognised from
     its extent and bars, see `rebartie.shared.scan_io.units`), `m`, `cm` or `mm`;
-    `scan_options` which cloud of a bag or E57 file (None: the defaults).
+    `scan_options` which cloud of a bag or E57 file (None: the defaults); `model` the
+    node model by name, one of the sampler's taught models (None: the committed one).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -88,6 +89,10 @@ class JobParams(BaseModel):
     units: Literal["auto", "m", "cm", "mm"] = "auto"
     # left out of the JSON when unset, so earlier jobs' params (and idempotency keys) stay
     scan_options: ScanSelection | None = Field(None, exclude_if=lambda value: value is None)
+    # a taught node model of the sampler's model folder (`GET /models`); None: the default
+    model: str | None = Field(
+        None, pattern=MODEL_NAME_PATTERN, exclude_if=lambda value: value is None
+    )
 
     @field_validator("up")
     @classmethod
@@ -168,3 +173,4 @@ class JobResult(BaseModel):
     path_length_m: float
     scan_points: int
     units: UnitsAssumed | None = None
+    node_model: str = "node"  # the node model that gave the poses: "node" or a taught one

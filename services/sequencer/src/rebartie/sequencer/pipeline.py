@@ -342,6 +342,7 @@ class _JobRun:
                 node_flags=[list(node.flags) for node in nodes],
                 n_samples=self.params.n_samples,
                 seed=self.params.seed + first,
+                checkpoint=self.params.model,
             )
             reply = self.services.sample(request)
             self.check_reply(reply, "sampling", "pose_sampler")
@@ -393,6 +394,7 @@ def assemble_result(
         path_length_m=float(np.linalg.norm(np.diff(centers, axis=0), axis=1).sum()),
         scan_points=scan_points,
         units=None if units is None else UnitsAssumed(**units.to_dict()),
+        node_model=params.model or "node",
     )
 
 

@@ -60,6 +60,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="hand-eye calibration (4x4 JSON matrix or translation + quaternion YAML): "
         "plan in the robot base frame",
     )
+    parser.add_argument(
+        "--model",
+        type=Path,
+        metavar="CHECKPOINT",
+        help="node model checkpoint folder (from `rebartie train --demos-dir`; default: "
+        "the committed one)",
+    )
     add_scan_options(parser)
     parser.set_defaults(func=run)
 
@@ -76,7 +83,12 @@ def run(args: argparse.Namespace) -> int:
     camera_to_robot = (
         None if args.camera_to_robot is None else load_camera_to_robot(args.camera_to_robot)
     )
-    services = InProcessServices(device=args.device)
+    checkpoints = None
+    if args.model is not None:
+        if not (args.model / "config.json").is_file():
+            raise RebartieError(f"--model {args.model}: not a checkpoint folder (no config.json)")
+        checkpoints = {"node": str(args.model)}
+    services = InProcessServices(device=args.device, checkpoints=checkpoints)
     params = JobParams(
         order=args.order,
         n_samples=args.samples,
@@ -98,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
             "nodes": [node.model_dump(mode="json") for node in result.nodes],
             "scan_frame_id": scan.frame_id,
             "t_prev_source": result.t_prev_source,
+            "node_model": str(args.model) if args.model is not None else "node",
             "units": None if result.units is None else result.units.model_dump(mode="json"),
             "timings_ms": {name: round(ms, 1) for name, ms in timings.stages_ms.items()},
         }
