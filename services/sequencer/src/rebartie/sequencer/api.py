@@ -563,8 +563,11 @@ class ModelsPublic(BaseModel):
 @jobs_router.get("/models", response_model=ModelsPublic, responses=refusals(503))
 def list_models(runtime: RuntimeDep) -> ModelsPublic:
     """The sampler's taught models with their demonstration count and training date."""
+    listing = getattr(runtime.services, "models", None)
+    if listing is None:
+        raise HTTPException(503, "these services cannot list the pose sampler's models")
     try:
-        reply = runtime.services.models()
+        reply = listing()
     except ServiceError as error:
         raise HTTPException(503, str(error)) from None
     return ModelsPublic(models=reply.models)
