@@ -4,12 +4,16 @@
         [--during CMD --after S]  run the shell command CMD S seconds after queueing them
         [--poll-url URL2]         follow the jobs on another sequencer of the same store
     scale_figures.py sampling --url URL SCAN            the sampling stage of one job (ms)
+    scale_figures.py usage --engine podman CONTAINER...  CPU seconds and bytes received
+        so far by each container's main process (the work each pose sampler replica did)
     scale_figures.py native --samplers 2 SCAN4 SCAN36   start perception, N pose samplers
         (1 torch thread each) and a sequencer (2 jobs at once) as local processes, then
         print the batch of 12 4-node jobs, the 36-node job's sampling time, a sampler
         killed mid-batch (with 2 or more) and each sampler's CPU seconds, as JSON
+    scale_figures.py summary FIGURES.jsonl             the table of a scale-test's figures
 
-Every figure is one JSON object on stdout; exit 1 if a job did not succeed.
+Every figure is one JSON object on stdout (`--label NAME` adds `"label": NAME`); exit 1 if
+a job did not succeed.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import httpx
@@ -68,13 +73,17 @@ def batch(url: str, scan: Path, jobs: int, during=None, poll_url: str | None = N
             during()
         ended = wait_all(poller, ids)
         wall = time.monotonic() - start
+        in_store = poller.get("/jobs", params={"limit": 1}).json()["count"]
     sampling = [job["timings"]["stages_ms"].get("sampling", 0.0) for job in ended if _ok(job)]
+    attempts = Counter(job.get("attempts", 0) for job in ended)
     return {
         "jobs": jobs,
         "succeeded": sum(_ok(job) for job in ended),
         "wall_s": round(wall, 2),
         "jobs_per_min": round(60.0 * jobs / wall, 2),
         "sampling_median_ms": round(statistics.median(sampling), 1) if sampling else None,
+        "attempts": {str(n): count for n, count in sorted(attempts.items())},
+        "jobs_in_store": in_store,
         "failed": [job.get("error") for job in ended if not _ok(job)],
     }
 
@@ -176,29 +185,108 @@ def killed(stack: LocalStack, scan: Path) -> dict:
     return batch(stack.url, scan, 12, during=kill_one)
 
 
+def usage(engine: str, containers: list[str]) -> dict:
+    """CPU seconds and bytes received so far by each container's process 1, by the first
+    12 characters of its id (read inside it: /proc/1/stat, /proc/1/net/dev)."""
+    replicas = {}
+    for container in containers:
+        command = [engine, "exec", container, "cat", "/proc/1/stat", "/proc/1/net/dev"]
+        done = subprocess.run(command, capture_output=True, text=True, check=True)
+        stat, *net = done.stdout.splitlines()
+        fields = stat.rsplit(")", 1)[1].split()
+        cpu = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        interfaces = [line.split(":") for line in net if ":" in line]
+        received = sum(int(rx.split()[0]) for name, rx in interfaces if name.strip() != "lo")
+        replicas[container[:12]] = {"cpu_s": round(cpu, 2), "rx_bytes": received}
+    return {"replicas": replicas}
+
+
+def summary(figures: list[dict]) -> str:
+    """The scale-test's table from its labelled figures (see deploy/scale-test.sh)."""
+    by = {figure.get("label"): figure for figure in figures}
+    machine, end = by.get("machine", {}), by.get("machine-end", {})
+    lines = [
+        f"scale-test on {machine.get('cores', '?')} cores (load average at the start "
+        f"{machine.get('loadavg', '?')}, at the end {end.get('loadavg', '?')})",
+        "| figure | 1 sampler | 2 samplers | 2 vs 1 | goal |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    rows = [
+        ("12 identical 4-node jobs, jobs/min", "batch", lambda f: f["jobs_per_min"], ">= 1.7x"),
+        ("one 36-node job, sampling stage s", "job36", lambda f: f["sampling_ms"] / 1e3, "<= 0.6x"),
+    ]
+    for name, label, value, goal in rows:
+        one, two = (by.get(f"{label}:{n}") for n in (1, 2))
+        if one and two:
+            a, b = value(one), value(two)
+            lines.append(f"| {name} | {a:.2f} | {b:.2f} | {b / a:.2f}x | {goal} |")
+    nodes = [by[f"job36:{n}"]["nodes"] for n in (1, 2) if f"job36:{n}" in by]
+    lines.append(f"(the 36-node job: {' and '.join(map(str, nodes))} nodes planned)")
+    for label, what in (
+        ("killed-sampler", "a pose sampler killed mid-batch (2 samplers)"),
+        ("killed-sequencer", "one of two sequencers killed with jobs in flight"),
+    ):
+        if label in by:
+            f = by[label]
+            lines.append(
+                f"{what}: {f['succeeded']}/{f['jobs']} jobs succeeded, "
+                f"{f['jobs_per_min']} jobs/min, "
+                f"attempts per job {f['attempts']}, jobs in the store {f['jobs_in_store']}"
+            )
+    for n in (1, 2):
+        before, after = by.get(f"usage-before:{n}"), by.get(f"usage-after:{n}")
+        if before and after:
+            lines.append(f"work per replica, {n} sampler(s), the 12-job batch and the 36-node job:")
+            lines += _shares(before["replicas"], after["replicas"])
+    return "\n".join(lines)
+
+
+def _shares(before: dict, after: dict) -> list[str]:
+    """Each replica's CPU seconds and bytes received between two usage figures, as shares."""
+    delta = {
+        name: {k: after[name][k] - before.get(name, {}).get(k, 0) for k in ("cpu_s", "rx_bytes")}
+        for name in after
+    }
+    cpu = sum(d["cpu_s"] for d in delta.values()) or 1.0
+    received = sum(d["rx_bytes"] for d in delta.values()) or 1
+    return [
+        f"  sampler {name}: {d['cpu_s']:.1f} s CPU ({100 * d['cpu_s'] / cpu:.0f}%), "
+        f"{d['rx_bytes'] / 1e6:.1f} MB received ({100 * d['rx_bytes'] / received:.0f}%)"
+        for name, d in sorted(delta.items())
+    ]
+
+
 def main() -> int:
     """Parse the command line, print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["batch", "sampling", "native"])
-    parser.add_argument("scans", type=Path, nargs="+")
+    parser.add_argument("what", choices=["batch", "sampling", "usage", "native", "summary"])
+    parser.add_argument("scans", nargs="+", help="scans; usage: containers; summary: a file")
     parser.add_argument("--url", default="http://127.0.0.1:8000")
     parser.add_argument("--jobs", type=int, default=12)
     parser.add_argument("--samplers", type=int, default=1)
     parser.add_argument("--during", help="batch: a shell command to run meanwhile")
     parser.add_argument("--after", type=float, default=3.0, help="seconds before --during")
     parser.add_argument("--poll-url", help="batch: follow the jobs on this sequencer")
+    parser.add_argument("--engine", default="podman", help="usage: the container engine")
+    parser.add_argument("--label", help="a name for the figure, for summary")
     args = parser.parse_args()
+    if args.what == "summary":
+        print(summary([json.loads(line) for line in Path(args.scans[0]).read_text().splitlines()]))
+        return 0
+    scans = [Path(scan) for scan in args.scans]
     if args.what == "batch":
         during = None if args.during is None else lambda: _run_after(args.during, args.after)
-        figures = [batch(args.url, args.scans[0], args.jobs, during, args.poll_url)]
+        figures = [batch(args.url, scans[0], args.jobs, during, args.poll_url)]
     elif args.what == "sampling":
-        figures = [sampling(args.url, args.scans[0])]
+        figures = [sampling(args.url, scans[0])]
+    elif args.what == "usage":
+        figures = [usage(args.engine, args.scans)]
     else:
-        if len(args.scans) != 2:
+        if len(scans) != 2:
             parser.error("native needs a 4-node and a 36-node scan")
-        figures = native(args.samplers, *args.scans)
+        figures = native(args.samplers, *scans)
     for figure in figures:
-        print(json.dumps(figure), flush=True)
+        print(json.dumps({"label": args.label, **figure} if args.label else figure), flush=True)
     return 0 if all(_all_ok(figure) for figure in figures) else 1
 
 
@@ -209,11 +297,14 @@ def _run_after(command: str, seconds: float) -> None:
 
 
 def _all_ok(figure: dict) -> bool:
-    """Whether no job of a figure failed."""
-    inner = next(iter(v for k, v in figure.items() if k != "samplers"))
-    if not isinstance(inner, dict):
-        return True
-    return not inner.get("failed") and inner.get("status", "succeeded") == "succeeded"
+    """Whether no job of a figure failed (a figure of its own, or nested by `native`)."""
+    parts = [figure, *(v for v in figure.values() if isinstance(v, dict))]
+    return all(
+        not part.get("failed")
+        and part.get("status", "succeeded") == "succeeded"
+        and part.get("succeeded", part.get("jobs")) == part.get("jobs")
+        for part in parts
+    )
 
 
 if __name__ == "__main__":

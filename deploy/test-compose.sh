@@ -6,9 +6,9 @@
 # succeeds, and tear everything down.
 #
 # With Docker (an engine that can pull python:3.11-slim and eclipse/zenoh) it builds the
-# standard images. With podman and no registry (see ../shared notes: runc, docker-compose
-# on podman's socket) it builds a debootstrap base image, an offline wheelhouse and a local
-# router image first, and passes them as build args / ZENOHD_IMAGE.
+# standard images. With podman and no registry (runc, docker-compose on podman's socket:
+# README, "Testing the stack") it builds a debootstrap base image, an offline wheelhouse and
+# a local router image first, and passes them as build args / ZENOHD_IMAGE (deploy/stack.sh).
 #
 # Environment: ENGINE=docker|podman (default: docker if its daemon answers), LOCAL_IMAGES=1|0
 # (default 1 with podman), SKIP_BUILD=1 (reuse the images), TEST_PORT (default 18000),
@@ -16,8 +16,6 @@
 # submitted at once; SEQUENCER_CONCURRENCY=N lets the sequencer run N jobs at a time).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-root=$(pwd)
-venv=${VENV:-.venv}
 port=${TEST_PORT:-18000}
 replicas=${REPLICAS:-1}
 project=rebartie-test
@@ -26,31 +24,10 @@ started=$(date +%s)
 say() { printf '[%4d s] %s\n' "$(( $(date +%s) - started ))" "$*"; }
 fail() { say "FAIL: $*"; exit 1; }
 
-# ------------------------------------------------------------------ engine and compose
-if [ -z "${ENGINE:-}" ]; then
-  if command -v docker >/dev/null && docker info >/dev/null 2>&1; then ENGINE=docker; else ENGINE=podman; fi
-fi
-command -v "$ENGINE" >/dev/null || fail "no container engine ($ENGINE) installed"
-podman_service=""
-if [ "$ENGINE" = podman ]; then
-  runtime=$(podman info --format '{{.Host.OCIRuntime.Name}}')
-  [ "$runtime" = runc ] || say "note: podman runs $runtime; crun failed on rlimits here, runc works"
-  socket=$work/podman.sock  # our own API socket, gone with the test
-  podman system service --time=0 "unix://$socket" >"$work/podman-service.log" 2>&1 &
-  podman_service=$!
-  for _ in $(seq 100); do [ -S "$socket" ] && break; sleep 0.1; done
-  export DOCKER_HOST="unix://$socket"
-fi
-if docker compose version >/dev/null 2>&1; then
-  compose_cmd=(docker compose)
-elif command -v docker-compose >/dev/null; then
-  compose_cmd=(docker-compose)
-else
-  fail "no compose client (docker compose or docker-compose) installed"
-fi
-LOCAL_IMAGES=${LOCAL_IMAGES:-$([ "$ENGINE" = podman ] && echo 1 || echo 0)}
-export REBARTIE_HTTP_PORT=$port ZENOH_PORT=${ZENOH_PORT:-17447} REBARTIE_TAG=test
-export REBARTIE_REGISTRY=localhost/rebartie
+# ------------------------------------------------------------------ engine and images
+source deploy/stack.sh
+stack_engine "$work"
+export REBARTIE_HTTP_PORT=$port ZENOH_PORT=${ZENOH_PORT:-17447}
 compose() { "${compose_cmd[@]}" -p "$project" -f deploy/compose.yaml --profile cpu "$@"; }
 
 cleanup() {
@@ -60,45 +37,13 @@ cleanup() {
     compose logs --no-color --tail=40 2>&1 | sed 's/^/    /' || true
   fi
   compose down -v --remove-orphans >/dev/null 2>&1 || true
-  [ -n "$podman_service" ] && kill "$podman_service" 2>/dev/null
+  stack_close
   say "torn down"
   rm -rf "$work"
   exit $status
 }
 trap cleanup EXIT
-say "engine $ENGINE, compose ${compose_cmd[*]}, local images $LOCAL_IMAGES"
-
-# ------------------------------------------------------------------ images
-build_args=()
-if [ "$LOCAL_IMAGES" = 1 ]; then
-  base=localhost/rebartie-base:bookworm
-  CONTAINER_ENGINE=$ENGINE deploy/local/base-image.sh "$base"
-  deploy/local/wheelhouse.sh out/wheelhouse
-  build_args=(--build-arg "BASE_IMAGE=$base" --build-arg WHEELHOUSE=out/wheelhouse)
-  zenoh_version=$("$venv/bin/python" -c "import importlib.metadata as m; print(m.version('eclipse-zenoh'))")
-  export ZENOHD_IMAGE=localhost/rebartie/zenohd-local:$zenoh_version
-  export ZENOHD_HEALTHCHECK="/opt/rebartie/bin/python /opt/rebartie/router.py --check"
-fi
-build() {  # build IMAGE DOCKERFILE [ARGS...]
-  local image=$1 dockerfile=$2
-  shift 2
-  if [ "${SKIP_BUILD:-0}" = 1 ] && "$ENGINE" image inspect "$image" >/dev/null 2>&1; then
-    say "reusing $image"
-    return
-  fi
-  local t0=$(date +%s)
-  local format=()  # podman's default OCI format drops HEALTHCHECK
-  [ "$ENGINE" = podman ] && format=(--format docker)
-  "$ENGINE" build -q "${format[@]}" -f "$dockerfile" -t "$image" "${build_args[@]}" "$@" . >/dev/null
-  say "built $image in $(( $(date +%s) - t0 )) s"
-}
-[ "$LOCAL_IMAGES" = 1 ] && build "$ZENOHD_IMAGE" deploy/local/zenohd/Dockerfile
-build "$REBARTIE_REGISTRY/perception:test" deploy/perception/Dockerfile
-build "$REBARTIE_REGISTRY/sequencer:test" deploy/sequencer/Dockerfile
-build "$REBARTIE_REGISTRY/pose-sampler:test-cpu" deploy/pose_sampler/Dockerfile \
-  --build-arg TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu --build-arg DEVICE=cpu
-"$ENGINE" images --format '{{.Repository}}:{{.Tag}} {{.Size}}' | grep -E "rebartie/.*:test|zenohd-local" \
-  | sed 's/^/    /'
+stack_images
 
 # ------------------------------------------------------------------ up
 say "compose up (pose_sampler x $replicas)"
