@@ -77,6 +77,7 @@ services:
       <<: *bus
       REBARTIE_DEVICE: cpu
       OMP_NUM_THREADS:  # torch threads per sampler, from the shell; unset: one per core
+      REBARTIE_TORCH_THREADS:  # the same, set by the sampler itself (deploy/scale-test.sh: 1)
     depends_on: [zenohd]
     restart: unless-stopped
     healthcheck:

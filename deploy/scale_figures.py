@@ -293,7 +293,7 @@ def main() -> int:
 def _run_after(command: str, seconds: float) -> None:
     """Run the shell command `command` after `seconds`."""
     time.sleep(seconds)
-    subprocess.run(command, shell=True, check=True)
+    subprocess.run(command, shell=True, check=True, stdout=sys.stderr)  # stdout: figures only
 
 
 def _all_ok(figure: dict) -> bool:
