@@ -171,6 +171,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=Path("reports"))
+    parser.add_argument(
+        "--write-demos", type=Path, metavar="DIR",
+        help="only write each scenario's 10 demonstrations to DIR/<scenario>/ (for "
+        "rebartie train --demos-dir) and stop",
+    )  # fmt: skip
     parser.set_defaults(func=run)
 
 
@@ -178,6 +183,13 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate each scenario's model, print a line per method, write the report."""
     from rebartie.pose_sampler.sampler import load_sampler
 
+    if args.write_demos is not None:
+        from rebartie.shared.scene.demo_scenarios import write_demo_folder
+
+        for scenario in args.scenario.split(","):
+            written = write_demo_folder(scenario, args.write_demos / scenario)
+            print(f"{scenario}: {len(written)} demonstrations in {args.write_demos / scenario}")
+        return 0
     predetect = load_sampler("predetect", args.device)
     results = []
     for scenario in args.scenario.split(","):
@@ -205,6 +217,22 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "(pre-detection, perception, the model with the scan as context). Success: within "
         f"{STRICT_MM:.0f} mm and {STRICT_DEG:.0f} degrees of the demonstrated habit at the "
         f"node (over its symmetries); collision-free: gun clearance >= {min_mm:.0f} mm.",
+        "",
+        "Scenarios (`rebartie.shared.scene.demo_scenarios`, one-node scenes drawn as "
+        "`train-2`'s, demonstrations 0-9, every third one recorded in a robot's base frame):",
+        "",
+        "- `saddle`: a saddle tie, the jaws along the horizontal bar (45 degrees about the "
+        "approach from the bisector);",
+        "- `tilted`: a formwork lip parallel to one bar, 25-40 mm beside the node on the "
+        "camera side; the approach tilts 25 to 15 degrees away from it about that bar;",
+        "- `obstacle`: a 40-50 mm post standing out of the mesh in one of the four gaps "
+        "between the bars, 60-70 mm off; the gun swings 25 degrees away from it.",
+        "",
+        "Methods: `model` is the pipeline's pose: the model's consensus expressed in the "
+        "node's bar frame (perception's frame refined on the crop's bars), snapped onto the "
+        "taught relative poses within 12 degrees of it, applied in that frame at "
+        "perception's node center; `model, raw` the model's own consensus at the node "
+        "center; `perception frame` geometry alone (normal and bisector).",
         "",
         "| scenario | method | success 5 mm / 10 deg | position mm median / max "
         "| angle deg median / p90 / max | collision-free | clearance mm median / min "

@@ -37,7 +37,7 @@ from rebartie.shared.scan_io import SCAN_EXTENSIONS, read_scan
 from rebartie.shared.scan_io.units import UnitsError, resolve_units, to_metres
 
 MIN_DEMOS = 3
-DEMO_STEPS = 800  # from the committed node model: 9 minutes on one busy core (README)
+DEMO_STEPS = 400  # from the committed node model: about 5 minutes on one core (README)
 MAX_POSE_GAP_M = 0.02  # a tying point this far from every scan point is not on a bar
 
 
@@ -87,9 +87,13 @@ def taught_config(demo_set: DemoSet, steps: int | None = None, seed: int = 0, fo
     config = default_config("node")
     config.data = dataclasses.replace(config.data, context="scene")
     quats = tuple(tuple(se3.matrix_to_quat(r).tolist()) for r in demo_set.relatives)
-    config.sampling = dataclasses.replace(config.sampling, taught_quats_xyzw=quats)
+    # 8 samples over 4 views: the chosen pose is the best-agreeing one that lands on a
+    # taught pose, and a few samples in ten land on another turn
+    config.sampling = dataclasses.replace(
+        config.sampling, taught_quats_xyzw=quats, n_samples=8, views=4
+    )
     changes = {"seed": seed, "demos": len(demo_set.demos), "demos_dir": folder}
-    changes |= {"init_from": "node", "learning_rate": 1e-3}
+    changes |= {"init_from": "node", "learning_rate": 3e-3}
     changes["steps"] = DEMO_STEPS if steps is None else steps
     config.train = dataclasses.replace(config.train, **changes)
     return config

@@ -277,17 +277,14 @@ class PoseSampler:
         scene. A consensus that ties elsewhere than a given center gives way to the next
         one that ties there. The review then says whether an operator should look."""
         scores = agreement_scores(samples, *_agreement(sampling))
-        first = clearing = None
-        for index in np.argsort(-scores, kind="stable"):  # usually the first one will do
-            candidate = self._candidate(samples, int(index), cloud, scene, anchor, frame, sampling)
-            first = first or candidate  # kept, flagged, if none clears
-            if candidate.collides:
-                continue
-            if anchor is None or candidate.anchored:  # clears, and ties at the given center
-                clearing = candidate
-                break
-            clearing = clearing or candidate
-        chosen = clearing or first
+        ranked = [int(i) for i in np.argsort(-scores, kind="stable")]
+        if sampling.taught_quats_xyzw and frame is not None:
+            candidates = [
+                self._candidate(samples, i, cloud, scene, anchor, frame, sampling) for i in ranked
+            ]
+            chosen = taught_choice(candidates)
+        else:
+            chosen = self._first_clearing(samples, ranked, cloud, scene, anchor, frame, sampling)
         own_point = chosen.model_pose[:3, 3]  # the refinement turns about it
         evidence = PoseEvidence(
             agreement=agreeing_fraction(samples, chosen.index, *_agreement(sampling)),
@@ -318,6 +315,20 @@ class PoseSampler:
             checks=review.reasons,
             features=features,
         )
+
+    def _first_clearing(self, samples, ranked, cloud, scene, anchor, frame, sampling) -> _Candidate:
+        """The first candidate by agreement whose gun clears and that ties at the given
+        center; else the first that clears; else the first."""
+        first = clearing = None
+        for index in ranked:  # usually the first one will do
+            candidate = self._candidate(samples, index, cloud, scene, anchor, frame, sampling)
+            first = first or candidate  # kept, flagged, if none clears
+            if candidate.collides:
+                continue
+            if anchor is None or candidate.anchored:  # clears, and ties at the given center
+                return candidate
+            clearing = clearing or candidate
+        return clearing or first
 
     def _confidence(
         self, features: dict[str, float], evidence: PoseEvidence, checks: tuple[str, ...]
@@ -408,6 +419,24 @@ class PoseSampler:
             anchored=bool(anchored),
             refine_turn_rad=float(offset),
         )
+
+
+def taught_choice(candidates: list[_Candidate]) -> _Candidate:
+    """The first candidate (by agreement) of a taught model that snaps onto a taught pose,
+    ties at the node center and clears the scene; failing that, the first that snaps and
+    ties there (a habit may graze, a saddle tie's jaws lie along a bar), then the first
+    that ties there and clears, then the first. A few samples in ten land on another
+    turn than the taught one; the others still agree on it."""
+    rules = (
+        lambda c: c.check.corrected and c.anchored and not c.collides,
+        lambda c: c.check.corrected and c.anchored,
+        lambda c: c.anchored and not c.collides,
+    )
+    for rule in rules:
+        for candidate in candidates:
+            if rule(candidate):
+                return candidate
+    return candidates[0]
 
 
 def _bar_frame(frame: np.ndarray, cloud: np.ndarray) -> np.ndarray | None:

@@ -1,0 +1,185 @@
+"""Teaching the node model from a folder of the user's own demonstrations.
+
+A module fixture writes 5 demonstrations of a 45-degree jaw turn (a saddle tie: the jaws
+along one bar) on simulated one-node scans, one of them in a robot's base frame, and
+trains through `rebartie train --demos-dir` with few steps (about 30 s on one core); the
+model must reproduce the turn on scenes it was not taught on. Bad folders are refused with
+their reason, never a traceback.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rebartie.pose_sampler.demos import DemoFolderError, read_demo_folder
+from rebartie.pose_sampler.taught import node_bar_frame, snap_to_taught, symmetric_variants
+from rebartie.shared import metrics, se3
+from rebartie.shared.cli import main
+from rebartie.shared.scan_io import write_scan
+
+TURN = se3.so3_exp(np.array([0.0, 0.0, math.radians(45.0)]))  # jaws from the bisector to a bar
+TRAIN_STEPS = 60  # 40 s of one core: the turn within the snap on these scenes (README)
+
+
+def one_node_scene(index: int):
+    """A one-node scan as the simulator's train-2 suite draws them (scenes 300 onwards)."""
+    from rebartie.shared.scene import generate_scene
+    from rebartie.shared.scene.suites import draw_suite_spec, suite_definition
+
+    return generate_scene(draw_suite_spec(suite_definition("train-2"), 300 + index))
+
+
+def write_demo(folder, name: str, scene, poses: list[np.ndarray], to_robot=None) -> None:
+    """`name.ply` and `name.json` as a user writes them (robot frame with `to_robot`)."""
+    write_scan(folder / f"{name}.ply", scene.points)
+    document = {}
+    if to_robot is not None:
+        poses = [to_robot @ pose for pose in poses]
+        document["camera_to_robot"] = to_robot.tolist()
+    entries = []
+    for pose in poses:
+        position, quat = se3.matrix_to_pose(pose)
+        entries.append({"position": position.tolist(), "quat_xyzw": quat.tolist()})
+    document["poses"] = entries
+    (folder / f"{name}.json").write_text(json.dumps(document))
+
+
+def turned_pose(scene) -> np.ndarray:
+    """The scene's geometric tying pose turned 45 degrees about the approach."""
+    pose = scene.nodes[0].pose.copy()
+    pose[:3, :3] = pose[:3, :3] @ TURN
+    return pose
+
+
+@pytest.fixture(scope="module")
+def saddle_folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("saddle")
+    rng = np.random.default_rng(3)
+    for index in range(5):
+        scene = one_node_scene(index)
+        to_robot = None
+        if index == 4:
+            to_robot = se3.make_transform(se3.random_rotation(rng), rng.uniform(-1, 1, 3))
+        write_demo(folder, f"demo{index}", scene, [turned_pose(scene)], to_robot)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def saddle_model(saddle_folder, tmp_path_factory):
+    out = tmp_path_factory.mktemp("models") / "saddle"
+    argv = ["train", "--model", "node", "--demos-dir", str(saddle_folder), "--out", str(out)]
+    assert main([*argv, "--steps", str(TRAIN_STEPS), "--quiet"]) == 0
+    return out
+
+
+def test_folder_of_five_demonstrations_teaches_the_turn(saddle_folder):
+    demo_set = read_demo_folder(saddle_folder)
+    assert len(demo_set.demos) == 5
+    identity = symmetric_variants(np.eye(3))
+    for relative in demo_set.relatives:  # each 45 degrees from the bisector, to 1 degree
+        off = np.degrees(se3.rotation_angle(identity, relative[None]).min())
+        assert abs(off - 45.0) < 1.0
+    # the robot-frame demonstration came back to its scan's frame
+    scene = one_node_scene(4)
+    np.testing.assert_allclose(demo_set.demos[4].pose, turned_pose(scene), atol=1e-9)
+
+
+def test_trained_model_reproduces_the_turn_on_new_scenes(saddle_model):
+    from rebartie.perception import perceive
+    from rebartie.pose_sampler.sampler import load_sampler
+
+    sampler = load_sampler("node", checkpoint=saddle_model)
+    assert sampler.config.train.demos == 5 and sampler.calibration is None
+    for index in (20, 21):  # scenes the model never saw
+        scene = one_node_scene(index)
+        node = perceive(scene.points).nodes[0]
+        estimate = sampler.sample(
+            [node.crop], scenes=[scene.points], anchors=node.center[None],
+            frames=node.frame[None], node_flags=[node.flags],
+        )[0]  # fmt: skip
+        taught = metrics.score_poses(estimate.pose[None], turned_pose(scene)[None])
+        geometry = metrics.score_poses(node.frame[None], turned_pose(scene)[None])
+        assert taught.position_mm[0] < 2.0
+        assert taught.angle_deg[0] < 5.0, f"scene {index}: {taught.angle_deg[0]:.1f} deg off"
+        assert geometry.angle_deg[0] > 40.0  # perception's frame alone misses the habit
+
+
+def test_sampler_lists_and_serves_models_by_name(saddle_model):
+    from rebartie.pose_sampler.node import SampleService
+    from rebartie.shared.schemas import SampleRequest
+    from rebartie.shared.service import ServiceRefusal
+
+    service = SampleService(models_dir=saddle_model.parent)
+    (listed,) = service.models()
+    assert listed["name"] == "saddle" and listed["demonstrations"] == 5
+    assert listed["trained_at"] and listed["taught"]
+    scene = one_node_scene(22)
+    crop = scene.points[np.linalg.norm(scene.points - scene.nodes[0].center, axis=1) < 0.06]
+    request = SampleRequest(job_id="j", model="node", clouds=[crop], checkpoint="saddle")
+    assert service.respond(request).checkpoint == "saddle"
+    with pytest.raises(ServiceRefusal, match=r"no model 'tied' .* \(models: saddle\)"):
+        service.respond(request.model_copy(update={"checkpoint": "tied"}))
+
+
+def test_bad_folders_are_refused_with_their_reason(tmp_path, capsys):
+    scenes = [one_node_scene(i) for i in range(3)]
+    few = tmp_path / "few"
+    few.mkdir()
+    for i, scene in enumerate(scenes[:2]):
+        write_demo(few, f"d{i}", scene, [turned_pose(scene)])
+    with pytest.raises(DemoFolderError, match=r"2 demonstrated pose.*at least 3"):
+        read_demo_folder(few)
+
+    missing = tmp_path / "missing"
+    missing.mkdir()
+    for i, scene in enumerate(scenes):
+        write_demo(missing, f"d{i}", scene, [turned_pose(scene)])
+    (missing / "d1.ply").unlink()
+    with pytest.raises(DemoFolderError, match=r"d1\.json: missing scan"):
+        read_demo_folder(missing)
+
+    far = tmp_path / "far"
+    far.mkdir()
+    for i, scene in enumerate(scenes):
+        pose = turned_pose(scene)
+        if i == 2:
+            pose[:3, 3] -= 0.1 * pose[:3, 2]  # 10 cm in front of the node, in the air
+        write_demo(far, f"d{i}", scene, [pose])
+    with pytest.raises(DemoFolderError, match=r"d2\.json, pose 0: .* far from every bar"):
+        read_demo_folder(far)
+
+    # the command says why, in one line, without a traceback
+    code = main(["train", "--model", "node", "--demos-dir", str(far), "--out", str(tmp_path / "m")])
+    error = capsys.readouterr().err
+    assert code != 0 and "far from every bar" in error and "Traceback" not in error
+    assert not (tmp_path / "m").exists()
+
+
+def test_bar_frame_of_a_turned_pose_is_the_node_frame():
+    rng = np.random.default_rng(0)
+    scene = one_node_scene(5)
+    motion = se3.random_transform(rng, translation_scale=0.5)
+    points = se3.transform_points(motion, scene.points)
+    truth = motion @ scene.nodes[0].pose
+    for degrees in (0.0, 30.0, 45.0):
+        pose = truth @ se3.make_transform(
+            se3.so3_exp(np.array([0.0, 0.0, math.radians(degrees)])), np.zeros(3)
+        )
+        frame = node_bar_frame(points, pose)
+        off = se3.rotation_angle(symmetric_variants(frame[:3, :3]), truth[None, :3, :3]).min()
+        assert np.degrees(off) < 1.0
+
+
+def test_snap_keeps_the_taught_variant_nearest_the_model():
+    taught = se3.so3_exp(np.array([0.2, -0.3, 0.1]))[None]
+    for k in range(4):  # a quarter turn of the node frame: the same habit
+        variant = se3.so3_exp(np.array([0.0, 0.0, k * math.pi / 2])) @ taught[0]
+        noisy = variant @ se3.so3_exp(np.array([0.03, -0.02, 0.04]))
+        snapped, off = snap_to_taught(noisy, taught, snap_rad=0.2)
+        np.testing.assert_allclose(snapped, variant, atol=1e-9)
+        assert off == pytest.approx(np.linalg.norm([0.03, -0.02, 0.04]), abs=1e-6)
+    far = se3.so3_exp(np.array([1.0, 0.0, 0.0]))
+    kept, _ = snap_to_taught(far, taught, snap_rad=0.2)
+    np.testing.assert_allclose(kept, far)
