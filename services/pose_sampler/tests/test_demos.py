@@ -183,3 +183,18 @@ def test_snap_keeps_the_taught_variant_nearest_the_model():
     far = se3.so3_exp(np.array([1.0, 0.0, 0.0]))
     kept, _ = snap_to_taught(far, taught, snap_rad=0.2)
     np.testing.assert_allclose(kept, far)
+
+
+def test_plan_with_the_taught_model(saddle_model, tmp_path, capsys):
+    scene = one_node_scene(23)
+    scan = write_scan(tmp_path / "new.ply", scene.points)
+    assert main(["plan", str(scan), "--model", str(saddle_model), "--json"]) == 0
+    plan = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert plan["node_model"] == str(saddle_model)
+    (node,) = plan["nodes"]
+    pose = se3.pose_to_matrix(
+        np.array(node["pose"]["position"]), np.array(node["pose"]["quat_xyzw"])
+    )
+    assert metrics.score_poses(pose[None], turned_pose(scene)[None]).angle_deg[0] < 5.0
+    missing = main(["plan", str(scan), "--model", str(tmp_path / "none")])
+    assert missing != 0 and "not a checkpoint folder" in capsys.readouterr().err
