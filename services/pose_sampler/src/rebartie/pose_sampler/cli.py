@@ -32,6 +32,12 @@ def register_train(subparsers: argparse._SubParsersAction) -> None:
         '[{"position": [x, y, z], "quat_xyzw": [x, y, z, w]}, ...]} (scan frame; with a '
         '"camera_to_robot" field, robot frame); 5-10 poses, at least 3',
     )
+    parser.add_argument(
+        "--context-m",
+        type=float,
+        help="with --demos-dir: the scan within this radius of a node is what the model sees "
+        "(default 0.06, the node crop; larger where what makes the habit stands farther off)",
+    )
     parser.add_argument("--demos", type=int, help="number of suite demonstrations (default 10)")
     parser.add_argument("--steps", type=int, help="optimiser steps (default: the model's config)")
     parser.add_argument("--seed", type=int, default=0)
@@ -71,7 +77,10 @@ def run_train(args: argparse.Namespace) -> int:
 def _folder_demonstrations(args: argparse.Namespace):
     """The config and demonstrations of `args.demos_dir`, checked (DemoFolderError)."""
     from rebartie.pose_sampler.demos import read_demo_folder, taught_config
+    from rebartie.shared.errors import RebartieError
 
     demo_set = read_demo_folder(args.demos_dir)
-    config = taught_config(demo_set, args.steps, args.seed, str(args.demos_dir))
+    if args.context_m is not None and not 0.02 <= args.context_m <= 0.3:
+        raise RebartieError(f"--context-m must be 0.02-0.3 m, got {args.context_m}")
+    config = taught_config(demo_set, args.steps, args.seed, str(args.demos_dir), args.context_m)
     return config, demo_set.demos

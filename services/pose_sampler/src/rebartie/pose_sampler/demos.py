@@ -79,13 +79,21 @@ def read_demo_folder(folder: str | Path) -> DemoSet:
     return DemoSet(demos, names, np.stack(relatives))
 
 
-def taught_config(demo_set: DemoSet, steps: int | None = None, seed: int = 0, folder: str = ""):
-    """The node model's configuration for a demonstration set: the scan around each node
-    as its context, the demonstrated poses relative to their bars as its taught habit."""
+def taught_config(
+    demo_set: DemoSet,
+    steps: int | None = None,
+    seed: int = 0,
+    folder: str = "",
+    context_m: float | None = None,
+):
+    """The node model's configuration for a demonstration set: the scan within
+    `context_m` of each node (default: the node crop's radius) as its context, the
+    demonstrated poses relative to their bars as its taught habit."""
     from rebartie.pose_sampler.configuration import default_config
 
     config = default_config("node")
-    config.data = dataclasses.replace(config.data, context="scene")
+    radius = config.data.crop_radius_m if context_m is None else context_m
+    config.data = dataclasses.replace(config.data, context="scene", crop_radius_m=radius)
     quats = tuple(tuple(se3.matrix_to_quat(r).tolist()) for r in demo_set.relatives)
     # 8 samples over 4 views: the chosen pose is the best-agreeing one that lands on a
     # taught pose, and a few samples in ten land on another turn
