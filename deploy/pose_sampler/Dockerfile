@@ -13,11 +13,16 @@ FROM ${BASE_IMAGE} AS build
 ARG WHEELHOUSE=deploy/no-wheelhouse
 ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 COPY ${WHEELHOUSE} /wheelhouse/
-COPY deploy/pip-install.sh constraints.txt /src/
+COPY deploy/pip-install.sh deploy/requirements.py constraints.txt /src/
+# the dependencies first, from the pyproject files alone: a change to the source keeps
+# this layer (the longest step) cached
+COPY shared/pyproject.toml /src/shared/
+COPY services/pose_sampler/pyproject.toml /src/services/pose_sampler/
+RUN PIP_EXTRA_INDEX_URL="${TORCH_INDEX_URL}" \
+    sh /src/pip-install.sh deps /src/shared /src/services/pose_sampler
 COPY shared /src/shared
 COPY services/pose_sampler /src/services/pose_sampler
-RUN PIP_EXTRA_INDEX_URL="${TORCH_INDEX_URL}" \
-    sh /src/pip-install.sh /src/shared /src/services/pose_sampler
+RUN sh /src/pip-install.sh wheels /dist /src/shared /src/services/pose_sampler
 
 FROM ${BASE_IMAGE}
 ARG SYSTEM_PACKAGES="libusb-1.0-0 libgomp1 libegl1 libgl1"
@@ -26,6 +31,9 @@ COPY deploy/system-packages.sh /tmp/
 RUN sh /tmp/system-packages.sh ${SYSTEM_PACKAGES} && rm /tmp/system-packages.sh \
     && useradd --uid 10001 --create-home --shell /usr/sbin/nologin rebartie
 COPY --from=build /opt/rebartie /opt/rebartie
+COPY --from=build /dist /tmp/dist
+RUN /opt/rebartie/bin/pip install -q --no-deps --no-index --no-cache-dir /tmp/dist/*.whl \
+    && rm -rf /tmp/dist
 COPY deploy/healthcheck.py /opt/rebartie/healthcheck.py
 ENV PATH=/opt/rebartie/bin:$PATH \
     PYTHONUNBUFFERED=1 \

@@ -3,7 +3,7 @@
 # image is. Build:  podman build --network host --build-arg BASE_IMAGE=... -f deploy/postgres/Dockerfile .
 ARG BASE_IMAGE=debian:bookworm-slim
 FROM ${BASE_IMAGE}
-RUN apt-get update && apt-get install -y --no-install-recommends postgresql \
+RUN apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql \
     && rm -rf /var/lib/apt/lists/* && mkdir -p /var/lib/postgresql/data \
     && chown -R postgres /var/lib/postgresql
 COPY deploy/postgres/entrypoint.sh /usr/local/bin/rebartie-postgres
