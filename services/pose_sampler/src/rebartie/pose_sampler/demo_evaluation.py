@@ -143,7 +143,7 @@ def draw_picture(result: ScenarioResult, path: Path) -> None:
     for ax, (a, b, title) in zip(axes, views, strict=True):
         ax.scatter(points[:, a], points[:, b], s=0.5, c="0.6")
         for name, colour in (("perception frame", "0.3"), ("taught", "green"), ("model", "red")):
-            placed = se3.transform_points(to_node @ picture[name], gun)
+            placed = se3.transform_points(to_node @ nearest_turn(picture[name], taught), gun)
             ax.scatter(placed[:, a], placed[:, b], s=1, c=colour, alpha=0.5, label=name)
         ax.set_aspect("equal")
         ax.set_title(f"{result.scenario}: {title}")
@@ -153,6 +153,54 @@ def draw_picture(result: ScenarioResult, path: Path) -> None:
     figure.tight_layout()
     figure.savefig(path, dpi=90)
     plt.close(figure)
+
+
+NOTES = [
+    "Reading the table:",
+    "",
+    "- Nodes perception does not find count as failures of every method; `nodes found` "
+    "says how many it found (perception is the same for all three methods).",
+    "- The gun model (`rebartie.shared.gun`) is a bisector tool: its jaws reach round the "
+    "crossing between the bars. Turned onto a bar for a saddle tie they pass through "
+    "that bar, so no saddle-tie pose clears with this gun; a saddle-tie tool's own "
+    "geometry would be needed to judge those.",
+    "- `model, raw` is the chosen consensus itself: the taught pose it stands for is "
+    "recovered by the bar frame and the taught poses; the raw pose's tilt scatters by "
+    "several degrees.",
+    "",
+]
+
+
+def training_lines(results: list[ScenarioResult], models: Path) -> list[str]:
+    """How each scenario's model was trained, from its checkpoint's summary."""
+    from rebartie.pose_sampler.checkpoint import read_config
+
+    lines = ["Training (from each checkpoint's `config.json`):", ""]
+    for result in results:
+        config, summary = read_config(models / result.scenario)
+        context = config.data.crop_radius_m
+        lines.append(
+            f"- `{result.scenario}`: `rebartie train --model node --demos-dir "
+            f"DEMOS/{result.scenario} --context-m {context:g}`, {summary.get('demos')} "
+            f"demonstrations, {config.train.steps} steps from the committed node model, "
+            f"{summary.get('train_seconds', float('nan')):.0f} s wall "
+            f"({summary.get('train_cpu_seconds', float('nan')):.0f} s CPU, "
+            f"{summary.get('torch_threads')} torch thread(s), shared 2-core machine); "
+            f"{len(config.sampling.taught_quats_xyzw)} taught poses, "
+            f"{config.sampling.n_samples} samples per node."
+        )
+    return [*lines, ""]
+
+
+def nearest_turn(pose: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """`pose (4, 4)` turned by the quarter turn about its approach (a symmetry of the
+    node, which the scores ignore) that brings it nearest `reference (4, 4)`, for drawing."""
+    from rebartie.pose_sampler.taught import quarter_turns
+    from rebartie.shared import se3
+
+    rotations = pose[:3, :3] @ quarter_turns(4)
+    best = int(np.argmin(se3.rotation_angle(rotations, reference[None, :3, :3])))
+    return se3.make_transform(rotations[best], pose[:3, 3])
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -216,7 +264,9 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "scenario's 10 demonstrations). Held-out scenes 100 onwards, the whole pipeline "
         "(pre-detection, perception, the model with the scan as context). Success: within "
         f"{STRICT_MM:.0f} mm and {STRICT_DEG:.0f} degrees of the demonstrated habit at the "
-        f"node (over its symmetries); collision-free: gun clearance >= {min_mm:.0f} mm.",
+        f"node (over its symmetries); collision-free: gun clearance >= {min_mm:.0f} mm. "
+        "The demonstrations: `rebartie eval demos --write-demos DEMOS` (NAME.ply + "
+        "NAME.json per scene, as a user writes them).",
         "",
         "Scenarios (`rebartie.shared.scene.demo_scenarios`, one-node scenes drawn as "
         "`train-2`'s, demonstrations 0-9, every third one recorded in a robot's base frame):",
@@ -241,6 +291,8 @@ def write_report(results: list[ScenarioResult], args) -> None:
         *summary_rows(results, min_mm),
         "",
     ]
+    lines += training_lines(results, args.models)
+    lines += NOTES
     for result in results:
         picture = args.out / f"demos_{result.scenario}.png"
         draw_picture(result, picture)

@@ -11,8 +11,8 @@ scenes 0-9, held-out test scenes 100 onwards (`test_scene`).
   camera side, 25-40 mm from the node: the straight approach's gun grazes it, and the
   demonstrator tilts the approach away from it about the bar, by 25 degrees at 25 mm
   down to 15 degrees at 40 mm;
-- `obstacle`: a post (a conduit or tie rod, 40-50 mm across) standing out of the mesh
-  towards the camera in one of the four gaps between the bars, 60-70 mm from the node:
+- `obstacle`: a post (a conduit or tie-rod stub, 40-50 mm across, 50 mm long) standing out
+  of the mesh towards the camera in one of the four gaps between the bars, 60-70 mm from the node:
   the gun swings its body 25 degrees away from it, about the other bisector.
 
 `write_demo_folder` writes a scenario's demonstrations as the user's own would be
@@ -118,8 +118,9 @@ def _wall(toward: np.ndarray, gap: float, spec) -> Obstacle:
 
 def _post(direction: np.ndarray, gap: float, width: float) -> Obstacle:
     """A post (mesh frame) along the normal, on the camera side, its axis `gap` from the
-    node along the gap `direction`, from 30 mm to 230 mm in front of the mesh."""
-    front, back = -0.23, -0.03
+    node along the gap `direction`, from 30 mm to 80 mm in front of the mesh (the camera
+    sees its cap within about 10 cm of the node)."""
+    front, back = -0.08, -0.03
     center = direction * gap + np.array([0.0, (front + back) / 2, 0.0])
     pose = se3.make_transform(
         se3.frame_from_axes(np.array([0.0, 1.0, 0.0]), np.array([1.0, 0, 0])), center
