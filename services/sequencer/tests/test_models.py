@@ -34,10 +34,10 @@ def test_models_lists_the_sampler_model_folder(settings, tmp_path):
     assert listed["taught"] is False  # the committed model keeps the bisector habit
 
 
-def test_models_without_a_listing_service_is_503(settings, scripted):
+def test_models_of_services_without_a_model_folder_is_empty(settings, scripted):
     with client_over(settings, scripted) as client:
         response = client.get("/models")
-    assert response.status_code == 503 and "models" in response.json()["detail"]
+    assert response.status_code == 200 and response.json() == {"models": []}
 
 
 def test_job_model_param_reaches_the_sampler_and_the_result(

@@ -564,8 +564,8 @@ class ModelsPublic(BaseModel):
 def list_models(runtime: RuntimeDep) -> ModelsPublic:
     """The sampler's taught models with their demonstration count and training date."""
     listing = getattr(runtime.services, "models", None)
-    if listing is None:
-        raise HTTPException(503, "these services cannot list the pose sampler's models")
+    if listing is None:  # services without a model folder hold no taught models
+        return ModelsPublic(models=[])
     try:
         reply = listing()
     except ServiceError as error:
