@@ -14,6 +14,7 @@ consensus before the bar frame and the taught poses (`model, raw`). Writes
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,6 +53,15 @@ class ScenarioResult:
         angle = np.array(self.angle_deg.get(method, []))
         hits = np.count_nonzero((position <= STRICT_MM) & (angle <= STRICT_DEG))
         return hits / max(self.scenes, 1)
+
+    def to_dict(self) -> dict:
+        """The figures (no picture), for `demos/<scenario>.json`."""
+        keys = ("scenario", "position_mm", "angle_deg", "clearance_mm", "missed", "scenes")
+        return {key: getattr(self, key) for key in keys} | {"seconds": self.seconds}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ScenarioResult:
+        return cls(**data)
 
     def collision_free(self, method: str, min_clearance_mm: float) -> float:
         clearance = np.array(self.clearance_mm.get(method, []))
@@ -245,15 +255,33 @@ def run(args: argparse.Namespace) -> int:
         results.append(result)
         for method in METHODS:
             print(f"{scenario:9s} {method:17s} success {100 * result.success(method):5.1f}%")
-    write_report(results, args)
+        figures = args.out / "demos" / f"{scenario}.json"
+        figures.parent.mkdir(parents=True, exist_ok=True)
+        figures.write_text(json.dumps(result.to_dict()) + "\n")
+    write_report(results + earlier_results(args.out, {r.scenario for r in results}), args)
     print(f"report: {args.out / 'demos.md'}")
     return 0
+
+
+def earlier_results(out: Path, done: set[str]) -> list[ScenarioResult]:
+    """The figures of the other scenarios from their last run (`demos/<scenario>.json`),
+    so that one scenario is evaluated again without the others."""
+    from rebartie.shared.scene.demo_scenarios import SCENARIOS
+
+    found = []
+    for scenario in SCENARIOS:
+        path = out / "demos" / f"{scenario}.json"
+        if scenario not in done and path.is_file():
+            found.append(ScenarioResult.from_dict(json.loads(path.read_text())))
+    return found
 
 
 def write_report(results: list[ScenarioResult], args) -> None:
     """`demos.md` (the table, how it was made) and a picture per scenario."""
     from rebartie.pose_sampler.clearance import GunClearance
+    from rebartie.shared.scene.demo_scenarios import SCENARIOS
 
+    results = sorted(results, key=lambda r: SCENARIOS.index(r.scenario))
     args.out.mkdir(parents=True, exist_ok=True)
     min_mm = 1000.0 * GunClearance().min_clearance_m
     lines = [
@@ -295,7 +323,8 @@ def write_report(results: list[ScenarioResult], args) -> None:
     lines += NOTES
     for result in results:
         picture = args.out / f"demos_{result.scenario}.png"
-        draw_picture(result, picture)
+        if result.picture is not None:  # else the last run's picture stays
+            draw_picture(result, picture)
         seconds = np.median(result.seconds) if result.seconds else float("nan")
         lines += [
             f"![{result.scenario}: taught pose (green), model (red), geometry (grey)]"
