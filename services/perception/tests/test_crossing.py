@@ -77,7 +77,11 @@ def test_a_noisy_curved_surface_is_not_two_free_bars(make_grid):
     free = make_grid(rows=1, columns=1, diameter=0.016, noise=0.003, seed=9)
     bars = fit_crossing(free.points, free.centers[0], 0.016, np.array([0, 1.0, 0]), noise_m=0.003)
     assert bars.beside < 0.05 and fit.beside > 0.5
-    assert check_fit(fit, guess, 0.016, 0.003, PerceptionParams())[0] == "a surface, not free bars"
+    # rejected (its arcs fit as bars far thicker than 16 mm fail the size check first)
+    assert check_fit(fit, guess, 0.016, 0.003, PerceptionParams())[0] in (
+        "bar size",
+        "a surface, not free bars",
+    )
 
 
 def test_bars_a_centimetre_apart_are_not_a_node(make_skewed):

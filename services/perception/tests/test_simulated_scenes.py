@@ -93,3 +93,50 @@ def test_the_corners_of_a_rectangular_cage_are_found_with_their_bisector_frames(
         assert "corner" in node.flags
         approach = node.frame[:3, 2]  # the bisector of the stirrup's arms, as the truth's
         assert abs(approach @ np.asarray(corners[k].pose)[:3, 2]) > np.cos(np.radians(10))
+
+
+def _recall_and_precision(spec: SceneSpec) -> tuple[float, float, object]:
+    scene = generate_scene(spec)
+    result = perceive(scene.points, up=scene.up)
+    match = match_nodes(_visible_truth(scene), result.centers)
+    return match.recall, match.precision, match
+
+
+def test_a_far_time_of_flight_mesh_is_found():
+    # 2 m out a ToF camera puts 3 pixels across a 16 mm bar, its noise 4.5 mm: the core the
+    # other bar hides is wider than a bar, and the bars' cross-sections lie beyond it
+    spec = suite_specs("real-bent", 8)[7]  # ribbed, sagging, two layers, two obstacles
+    assert spec.sensor == "tof" and spec.camera_distance_m > 1.7
+    recall, precision, _ = _recall_and_precision(spec)
+    assert recall >= 0.75 and precision >= 0.8
+
+
+def test_thin_bars_widened_by_a_far_stereo_camera_are_found():
+    # stereo noise and edge fattening make far 14 mm bars look twice as thick: at that
+    # size nearly every fit fails, and stock sizes are tried
+    spec = SceneSpec(
+        name="far-stereo-skew", seed=5, sensor="stereo", rows=2, columns=6, layers=2,
+        diameter_m=0.014, cross_diameter_m=0.014, spacing_m=0.194, layer_gap_m=0.105,
+        crossing_angle_deg=65.0, bar_gap_m=0.003, camera_distance_m=1.4, view_deg=(-8.0, 1.4),
+    )  # fmt: skip
+    recall, precision, _ = _recall_and_precision(spec)
+    assert recall >= 0.8 and precision >= 0.9
+
+
+def test_far_side_cage_corners_under_time_of_flight_noise_are_placed_where_the_bars_touch():
+    # a far-side stirrup's bend seen through the gaps at 2 m of ToF noise passes as two round
+    # crossing bars, its center 2 cm off: the corner fit is tried on accepted fits too
+    spec = SceneSpec(
+        name="tof-cage-corners", seed=7, structure="cage-rect", sensor="tof", rows=3,
+        columns=3, spacing_m=0.247, layer_gap_m=0.45, diameter_m=0.025,
+        cross_diameter_m=0.01, camera_distance_m=1.45, view_deg=(11.0, 4.0),
+    )  # fmt: skip
+    scene = generate_scene(spec)
+    result = perceive(scene.points, up=scene.up)
+    corners = [n for n in scene.nodes if n.visible and n.column in (0, spec.columns - 1)]
+    far = np.median([np.linalg.norm(n.center) for n in scene.nodes])
+    far_corners = np.array([n.center for n in corners if np.linalg.norm(n.center) > far])
+    match = match_nodes(far_corners, result.centers)
+    assert len(far_corners) >= 2 and match.recall >= 0.6
+    assert np.median(match.distance_m) < 0.006
+    assert all("corner" in result.nodes[k].flags for k in match.detected_index)

@@ -73,7 +73,7 @@ def _corner_about(
         return None
     height = float(np.median(relative[off_bar] @ axis))
     stirrup_radius = _slab_radius(relative[off_bar] @ axis - height, straight.radius)
-    if stirrup_radius is None or 2 * noise_m > stirrup_radius:
+    if stirrup_radius is None or noise_m > stirrup_radius:
         return None  # depth noise past the stirrup's radius blurs its bend away
     slack = 3 * noise_m + 0.001
     slab = off_bar & (np.abs(relative @ axis - height) < stirrup_radius + slack)

@@ -264,10 +264,10 @@ def fit_crossing(
         normal = normal if normal @ away >= 0 else -normal
     elif curvature_vote(offsets, members, (u1, u2), normal) < 0:
         normal = -normal
-    # cross-sections from near the node only: farther out an obstacle may touch the bar
-    near = [
-        m & (np.abs(offsets @ u) < 2 * diameter_m) for m, u in zip(members, (u1, u2), strict=True)
-    ]
+    # cross-sections from near the node only: farther out an obstacle may touch the bar;
+    # at least a diameter of each arm past the core the other bar's tube takes
+    reach = max(2 * diameter_m, tube + diameter_m)
+    near = [m & (np.abs(offsets @ u) < reach) for m, u in zip(members, (u1, u2), strict=True)]
     if min(m.sum() for m in near) < min_bar_points:
         return None
     fits = [

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,7 +148,7 @@ def check_candidates(
                 break
             guess = fit.center
         reason, flags = check_fit(fit, candidate.mean, diameter_m, noise_m, params)
-        if fit is not None and (reason in CORNER_REASONS or (not reason and "noisy" in flags)):
+        if fit is not None and (reason in CORNER_REASONS or not reason):
             fit, reason, flags = _as_corner(
                 fit, reason, flags, local, candidate, away, noise_m, diameter_m, params
             )
@@ -164,8 +165,10 @@ def _as_corner(fit, reason, flags, local, candidate, away, noise_m, diameter_m, 
     the two-bar fit's as they were.
 
     A corner seen from inside its cage (the far side's, through the gaps) shows both arms
-    and can pass as two crossing bars, one of them rough (the bend fitted as a straight
-    bar): the corner fit replaces such an accepted fit too. Where
+    and can pass as two crossing bars (the bend fitted as a straight bar, round enough
+    under ToF noise), its center centimetres off: the corner fit is tried on accepted fits
+    too and replaces them where it holds (a crossing's straight bar has collinear halves,
+    no corner). Where
     a rejected fit found no round bar, the corner's points span no plane: the bars are
     fitted again in the plane across the view (`away`).
     """
@@ -199,7 +202,7 @@ def reject_rough_nodes(nodes: list[CheckedNode]) -> list[CheckedNode]:
     """
     return _reject_unlike_the_mesh(
         nodes,
-        lambda fit: max(bar.residual_m for bar in fit.bars),
+        lambda node: max(bar.residual_m for bar in node.fit.bars),
         lambda values: ROUGHNESS_FACTOR * float(np.percentile(values, 25)) + ROUGHNESS_SLACK_M,
         above=True,
         reason="rougher than the mesh's bars",
@@ -219,10 +222,36 @@ def reject_sparse_nodes(nodes: list[CheckedNode]) -> list[CheckedNode]:
     """
     return _reject_unlike_the_mesh(
         nodes,
-        lambda fit: min(bar.count for bar in fit.bars),
+        lambda node: min(bar.count for bar in node.fit.bars),
         lambda values: SPARSE_SHARE * float(np.median(values)),
         above=False,
         reason="far sparser than the mesh's bars",
+    )
+
+
+THIN_SHARE = 0.45  # of the mesh's upper-quartile points for the range: fewer, a speck
+
+
+def reject_thin_nodes(nodes: list[CheckedNode], spacing: Callable) -> list[CheckedNode]:
+    """The nodes, with accepted ones whose bars hold far fewer points than bars at their
+    range do rejected (`reason` "far fewer points than its range gives").
+
+    A camera's samples on a surface thin with range: a bar of radius r holds about
+    r / spacing(z)^2 points per length, `spacing` the sampling distance (m) at range z.
+    Scaled so, a mesh's real nodes agree within a few times; a few stray returns far out
+    in the noise, fitted as two bars, hold a small share of that, however many such
+    specks there are (the reference is the upper quartile). With under three nodes
+    nothing is judged.
+    """
+    return _reject_unlike_the_mesh(
+        nodes,
+        lambda node: min(
+            bar.count * spacing(float(np.linalg.norm(node.center))) ** 2 / bar.radius
+            for bar in node.fit.bars
+        ),
+        lambda values: THIN_SHARE * float(np.percentile(values, 75)),
+        above=False,
+        reason="far fewer points than its range gives",
     )
 
 
@@ -230,7 +259,7 @@ def _reject_unlike_the_mesh(nodes, measure, limit_of, above: bool, reason: str):
     """The nodes, with accepted ones whose fit's `measure` lies beyond the limit that
     `limit_of` sets from every accepted node's (above it when `above`, else below it)
     rejected with `reason`; with under three accepted nodes nothing is judged."""
-    values = {i: measure(node.fit) for i, node in enumerate(nodes) if node.accepted and node.fit}
+    values = {i: measure(node) for i, node in enumerate(nodes) if node.accepted and node.fit}
     if len(values) < 3:
         return nodes
     limit = limit_of(list(values.values()))

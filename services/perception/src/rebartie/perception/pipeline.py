@@ -7,7 +7,9 @@ refines its center and rejects false nodes; rebar clusters; PCA frames; order; c
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -33,6 +35,7 @@ from rebartie.perception.nodes import (
     node_candidates,
     reject_rough_nodes,
     reject_sparse_nodes,
+    reject_thin_nodes,
 )
 from rebartie.perception.ordering import (
     estimate_spacing,
@@ -43,6 +46,7 @@ from rebartie.perception.ordering import (
 from rebartie.perception.orthogonal_filter import FilterResult, run_orthogonal_filter
 from rebartie.perception.params import PerceptionParams
 from rebartie.perception.result import DetectedNode, PerceptionResult
+from rebartie.perception.sampling import angular_pitch, sample_spacing
 from rebartie.perception.scale import estimate_bar_diameter
 from rebartie.perception.surfaces import flat_surface_mask
 from rebartie.perception.timing import StageTimer
@@ -224,25 +228,68 @@ def _detect(
     The scan-wide estimate can be thrown by obstacles that look like thick bars, or fail
     on noisy thick bars; the bars fitted at accepted nodes are far more reliable: when
     their diameter differs from the guess by over a quarter, the search runs again at it.
-    With no node at all, a ladder of stock sizes is tried. The run accepting most wins.
+    With no node, or with most fitted candidates rejected, a ladder of stock sizes is
+    tried; after a rejected majority, a stock size replaces the estimate only finding
+    clearly more clean nodes.
     The side the bars bulge toward (the camera's) orients the fits, else the view from the
     origin when the scan is a camera's own frame; T-prev never does, so a wrong
     pre-detection cannot cost nodes.
     """
     with timer("scale"):
         diameter, noise, seen_away, estimated = _bar_scale(scan, params, rng)
-    away = seen_away if seen_away is not None else viewpoint_away(scan.cloud)
-    runs = [_detect_at(scan, diameter, noise, params, rng, away, timer)]
+    camera_away = viewpoint_away(scan.cloud)
+    away = seen_away if seen_away is not None else camera_away
+    spacing = None  # known only for a scan in its camera's frame
+    if camera_away is not None:
+        pitch = angular_pitch(scan.cloud, scan.tree, params.voxel_size_m)
+        spacing = sample_spacing(pitch, params.voxel_size_m)
+    search = partial(_detect_at, scan, noise=noise, params=params, rng=rng, away=away,
+                     spacing=spacing, timer=timer)  # fmt: skip
+    runs = [search(diameter)]
     if params.bar_diameter_m is not None:
         return runs[0]
     fitted = _node_diameter(runs[0].checked)
     if fitted is not None and abs(fitted - diameter) > 0.25 * fitted:
-        runs.append(_detect_at(scan, fitted, noise, params, rng, away, timer))
-    if fitted is None or not estimated:  # a default size may have found a few by luck
-        for size in LADDER_DIAMETERS_M:
-            if all(abs(size - run.diameter) > 0.25 * size for run in runs):
-                runs.append(_detect_at(scan, size, noise, params, rng, away, timer))
-    return max(runs, key=lambda run: sum(c.accepted for c in run.checked))
+        runs.append(search(fitted))
+    leader = max(runs, key=_accepted)
+    trusted = fitted is not None and estimated  # the scan's own size found nodes
+    if trusted and not _poorly_accepted(runs[0]):
+        return leader
+    ladder = [
+        search(size)
+        for size in LADDER_DIAMETERS_M
+        if all(abs(size - run.diameter) > 0.25 * size for run in runs)
+    ]
+    if not trusted:  # no node, or a default size that may have found a few by luck
+        return max([leader, *ladder], key=_accepted)
+    # most fitted candidates failed (noise and edge fattening widen far thin bars): a stock
+    # size replaces the estimate's run only with clearly more nodes seen cleanly (noisy
+    # surfaces give many flagged fits at a wrong size)
+    best = max(ladder, key=_clean, default=leader)
+    clearly = _clean(best) > LADDER_MARGIN * _clean(leader) and _accepted(best) > _accepted(leader)
+    return best if clearly else leader
+
+
+LADDER_MARGIN = 1.5  # a stock size must find over this many times the unflagged nodes
+
+
+def _clean(run: _Detection) -> int:
+    """How many of a run's checked nodes were accepted without a quality flag."""
+    return sum(c.accepted and not c.flags for c in run.checked)
+
+
+def _accepted(run: _Detection) -> int:
+    """How many of a run's checked nodes were accepted."""
+    return sum(c.accepted for c in run.checked)
+
+
+POOR_ACCEPTANCE = 0.5  # of the fitted candidates: fewer accepted, the size is doubtful
+
+
+def _poorly_accepted(run: _Detection) -> bool:
+    """Whether under POOR_ACCEPTANCE of a run's fitted candidates were accepted."""
+    fitted = [c for c in run.checked if c.fit is not None]
+    return sum(c.accepted for c in fitted) < POOR_ACCEPTANCE * len(fitted)
 
 
 SENSOR_CONE_COS = 0.17  # a single depth frame sees everything within 80 degrees of its axis
@@ -272,9 +319,11 @@ def _detect_at(
     params: PerceptionParams,
     rng: np.random.Generator,
     away: np.ndarray | None,
+    spacing: Callable[[float], float] | None,
     timer: StageTimer,
 ) -> _Detection:
-    """Orthogonal filter, node candidates and bar fits at one bar diameter (metres)."""
+    """Orthogonal filter, node candidates and bar fits at one bar diameter (metres);
+    `spacing` the camera's sampling distance at a range, when the scan is in its frame."""
     with timer("filter"):
         filtered = run_orthogonal_filter(scan.cloud, diameter, params, rng)
     with timer("fit"):
@@ -285,6 +334,8 @@ def _detect_at(
             # the scan-wide estimate missed the sensor's noise: judge the fits by their own
             checked, away = _checked_nodes(filtered, scan, diameter, fitted, given, params)
         checked = reject_sparse_nodes(reject_rough_nodes(checked))
+        if spacing is not None:
+            checked = reject_thin_nodes(checked, spacing)
     return _Detection(diameter, filtered, checked, away)
 
 
