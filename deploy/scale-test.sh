@@ -82,6 +82,10 @@ say "a pose sampler killed mid-batch (2 samplers)"
 victim=$(compose ps -q pose_sampler | sed -n 1p)  # not head: SIGPIPE under pipefail
 figures killed-sampler batch --url "$api" --jobs 12 --after 5 \
   --during "$ENGINE kill $victim >/dev/null" "$work/n4/scene.ply" || fail "jobs lost with a sampler"
+# the sequencer logs each query it sends elsewhere because its sampler went away mid-query
+resent=$(compose logs --no-color sequencer 2>&1 | grep -cE "went away (mid-query|after)" || true)
+printf '{"label": "killed-sampler-resent", "queries_resent": %d}\n' "$resent" | tee -a "$figures_file" \
+  | sed 's/^/    /'
 compose down -v >/dev/null 2>&1
 
 say "two sequencers on PostgreSQL: one killed with jobs in flight"

@@ -232,6 +232,7 @@ def summary(figures: list[dict]) -> str:
                 f"{what}: {f['succeeded']}/{f['jobs']} jobs succeeded, "
                 f"{f['jobs_per_min']} jobs/min, "
                 f"attempts per job {f['attempts']}, jobs in the store {f['jobs_in_store']}"
+                + _resent(by.get(f"{label}-resent"))
             )
     for n in (1, 2):
         before, after = by.get(f"usage-before:{n}"), by.get(f"usage-after:{n}")
@@ -239,6 +240,11 @@ def summary(figures: list[dict]) -> str:
             lines.append(f"work per replica, {n} sampler(s), the 12-job batch and the 36-node job:")
             lines += _shares(before["replicas"], after["replicas"])
     return "\n".join(lines)
+
+
+def _resent(figure: dict | None) -> str:
+    """The queries the sequencer sent elsewhere after a kill, if counted."""
+    return "" if figure is None else f", {figure['queries_resent']} queries resent elsewhere"
 
 
 def _shares(before: dict, after: dict) -> list[str]:
