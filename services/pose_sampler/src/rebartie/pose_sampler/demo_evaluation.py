@@ -181,6 +181,23 @@ NOTES = [
 ]
 
 
+def goal_lines(results: list[ScenarioResult], min_mm: float) -> list[str]:
+    """The issue's goals per scenario: the model >= 95% where geometry alone < 50%, the
+    gun collision-free on >= 99% of the nodes."""
+    lines = ["Against the goals (model >= 95% where geometry < 50%; collision-free >= 99%):", ""]
+    for r in results:
+        model, geometry = r.success("model"), r.success("perception frame")
+        found = max(r.scenes - r.missed, 1)
+        clear = r.collision_free("model", min_mm)
+        lines.append(
+            f"- `{r.scenario}`: model {100 * model:.1f}% "
+            f"({'met' if model >= 0.95 else 'missed'}; {100 * model * r.scenes / found:.1f}% "
+            f"of the nodes perception found), geometry {100 * geometry:.1f}%, "
+            f"collision-free {100 * clear:.1f}% ({'met' if clear >= 0.99 else 'missed'})."
+        )
+    return [*lines, ""]
+
+
 def training_lines(results: list[ScenarioResult], models: Path) -> list[str]:
     """How each scenario's model was trained, from its checkpoint's summary."""
     from rebartie.pose_sampler.checkpoint import read_config
@@ -191,7 +208,8 @@ def training_lines(results: list[ScenarioResult], models: Path) -> list[str]:
         context = config.data.crop_radius_m
         lines.append(
             f"- `{result.scenario}`: `rebartie train --model node --demos-dir "
-            f"DEMOS/{result.scenario} --context-m {context:g}`, {summary.get('demos')} "
+            f"DEMOS/{result.scenario} --context-m {context:g} --steps {config.train.steps}`, "
+            f"{summary.get('demos')} "
             f"demonstrations, {config.train.steps} steps from the committed node model, "
             f"{summary.get('train_seconds', float('nan')):.0f} s wall "
             f"({summary.get('train_cpu_seconds', float('nan')):.0f} s CPU, "
@@ -303,8 +321,8 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "approach from the bisector);",
         "- `tilted`: a formwork lip parallel to one bar, 25-40 mm beside the node on the "
         "camera side; the approach tilts 25 to 15 degrees away from it about that bar;",
-        "- `obstacle`: a 40-50 mm post standing out of the mesh in one of the four gaps "
-        "between the bars, 60-70 mm off; the gun swings 25 degrees away from it.",
+        "- `obstacle`: a post 40-50 mm across standing 50 mm out of the mesh in one of the "
+        "four gaps between the bars, 60-70 mm off; the gun swings 25 degrees away from it.",
         "",
         "Methods: `model` is the pipeline's pose: the model's consensus expressed in the "
         "node's bar frame (perception's frame refined on the crop's bars), snapped onto the "
@@ -319,6 +337,7 @@ def write_report(results: list[ScenarioResult], args) -> None:
         *summary_rows(results, min_mm),
         "",
     ]
+    lines += goal_lines(results, min_mm)
     lines += training_lines(results, args.models)
     lines += NOTES
     for result in results:
