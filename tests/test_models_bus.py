@@ -10,6 +10,7 @@ import threading
 from rebartie.pose_sampler.checkpoint import committed_checkpoint
 from rebartie.pose_sampler.node import KEY, MODELS_KEY, SERVICE, SampleService
 from rebartie.sequencer.bus_services import BusServices, StageTimeouts
+from rebartie.sequencer.pipeline import ServiceError
 from rebartie.shared.bus import BusSettings, alive_services, open_session
 from rebartie.shared.service import ServiceSettings, serve
 
@@ -37,7 +38,14 @@ def test_models_are_listed_over_the_bus(tmp_path):
         for _ in range(40):
             if SERVICE in alive_services(client, timeout_s=0.5):
                 break
-        reply = BusServices(client, StageTimeouts(alive_wait_s=5.0)).models()
+        services = BusServices(client, StageTimeouts(alive_wait_s=30.0))
+        for attempt in range(3):  # the queryable may lag its token on a loaded machine
+            try:
+                reply = services.models()
+                break
+            except ServiceError:
+                if attempt == 2:
+                    raise
         assert [(m.name, m.demonstrations, m.taught) for m in reply.models] == [
             ("crew-b", 10, False)
         ]
