@@ -368,6 +368,12 @@ class PoseSampler:
                 pose, frame, cloud=cloud if sampling.refine_on_bars else None
             )
         final = pose if check is None else check.pose
+        return self._scored(
+            index, model_pose, final, check, scene, refined is not None, anchored, turn
+        )
+
+    def _scored(self, index, model_pose, final, check, scene, refined, anchored, turn):
+        """A candidate at its final pose, with the gun's clearance there."""
         clearance = float(self.clearance.clearance_m(scene, final[None])[0])
         return _Candidate(
             index=index,
@@ -376,8 +382,8 @@ class PoseSampler:
             check=check,
             clearance_m=clearance,
             collides=bool(self.clearance.collides(clearance)),
-            refined=refined is not None,
-            anchored=anchored,
+            refined=bool(refined),
+            anchored=bool(anchored),
             refine_turn_rad=float(turn),
         )
 
@@ -407,17 +413,8 @@ class PoseSampler:
             corrected=offset <= sampling.snap_rad,
             refined=bars is not None,
         )
-        clearance = float(self.clearance.clearance_m(scene, final[None])[0])
-        return _Candidate(
-            index=index,
-            model_pose=model_pose,
-            pose=final,
-            check=check,
-            clearance_m=clearance,
-            collides=bool(self.clearance.collides(clearance)),
-            refined=bars is not None,
-            anchored=bool(anchored),
-            refine_turn_rad=float(offset),
+        return self._scored(
+            index, model_pose, final, check, scene, bars is not None, anchored, offset
         )
 
 
