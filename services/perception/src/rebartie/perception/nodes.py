@@ -232,7 +232,9 @@ def reject_sparse_nodes(nodes: list[CheckedNode]) -> list[CheckedNode]:
 THIN_SHARE = 0.45  # of the mesh's upper-quartile points for the range: fewer, a speck
 
 
-def reject_thin_nodes(nodes: list[CheckedNode], spacing: Callable) -> list[CheckedNode]:
+def reject_thin_nodes(
+    nodes: list[CheckedNode], spacing: Callable[[float], float]
+) -> list[CheckedNode]:
     """The nodes, with accepted ones whose bars hold far fewer points than bars at their
     range do rejected (`reason` "far fewer points than its range gives").
 

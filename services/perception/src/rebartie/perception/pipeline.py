@@ -288,8 +288,8 @@ POOR_ACCEPTANCE = 0.5  # of the fitted candidates: fewer accepted, the size is d
 
 def _poorly_accepted(run: _Detection) -> bool:
     """Whether under POOR_ACCEPTANCE of a run's fitted candidates were accepted."""
-    fitted = [c for c in run.checked if c.fit is not None]
-    return sum(c.accepted for c in fitted) < POOR_ACCEPTANCE * len(fitted)
+    fitted = sum(c.fit is not None for c in run.checked)  # every accepted node has a fit
+    return _accepted(run) < POOR_ACCEPTANCE * fitted
 
 
 SENSOR_CONE_COS = 0.17  # a single depth frame sees everything within 80 degrees of its axis
