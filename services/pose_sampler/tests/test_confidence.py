@@ -19,6 +19,7 @@ from rebartie.pose_sampler.confidence import (
     CalibrationError,
     ConfidenceCalibration,
     SampleEvidence,
+    crop_texture,
     fit_logistic,
     load_calibration,
     pose_features,
@@ -124,8 +125,29 @@ def test_reliability_of_known_predictions():
 def test_records_are_read_back_from_the_cache(tmp_path):
     features = evidence_features(np.random.default_rng(3))
     del features["review_checks"]  # records cached before it was a feature: from the checks
-    record = NodeRecord("real-tof", 36, ["noisy crop"], features, 6.0, 2.0)
+    record = NodeRecord(
+        "real-tof", 36, ["noisy crop"], features, 6.0, 2.0, 6.0, 1.5, 30.0, ["noisy"]
+    )
     assert not record.right and record.features["review_checks"] == 1.0
     write_records(cache_path(tmp_path, "real-tof", 36, 0), [record])
     (row,) = _cached_scene(("real-tof", 36, 0, str(tmp_path)))  # no sampler: the cached rows
     assert NodeRecord(**row) == record
+    older = {k: v for k, v in row.items() if k not in ("center_mm", "frame_deg", "model_deg")}
+    assert np.isnan(NodeRecord(**older).center_mm)  # perception's errors not recorded
+
+
+def test_crop_texture_measures_the_noise_and_the_pitch_and_moves_with_the_crop():
+    rng = np.random.default_rng(21)
+    grid = np.stack(np.meshgrid(np.arange(40), np.arange(40)), -1).reshape(-1, 2) * 0.002
+    plane = np.column_stack([grid, np.zeros(len(grid))])  # 2 mm pitch
+    quiet, quiet_pitch = crop_texture(plane + rng.normal(0, [0, 0, 0.0002], plane.shape))
+    loud, _ = crop_texture(plane + rng.normal(0, [0, 0, 0.003], plane.shape))
+    # the 12 neighbours' own plane takes up part of the noise: a measure, not sigma itself
+    assert quiet < 0.0002 < 0.001 < loud < 0.003
+    assert quiet_pitch == pytest.approx(0.002, rel=0.05)
+    motion = se3.random_transform(rng, translation_scale=1.0)
+    noisy = plane + rng.normal(0, 0.001, plane.shape)
+    np.testing.assert_allclose(
+        crop_texture(se3.transform_points(motion, noisy)), crop_texture(noisy), atol=1e-9
+    )
+    assert crop_texture(plane[:5]) == (0.0, 0.0)

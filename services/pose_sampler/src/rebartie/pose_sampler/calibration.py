@@ -51,7 +51,10 @@ GOAL_WRONG_UNFLAGGED, GOAL_CLEAN_FLAGGED = 0.005, 0.05
 @dataclass(frozen=True)
 class NodeRecord:
     """One found node's evidence and outcome: its scene, the review's own reasons
-    (`checks`), the features, and the pose's errors against the truth."""
+    (`checks`), the features, and the pose's errors against the truth; for telling the
+    sampler's errors from perception's: perception's node center and frame against the
+    truth (`center_mm`, `frame_deg`; nan: not recorded), the model's pose before its
+    refinement, anchoring and review (`model_deg`), and perception's node `flags`."""
 
     suite: str
     index: int
@@ -59,6 +62,10 @@ class NodeRecord:
     features: dict[str, float]
     position_mm: float
     angle_deg: float
+    center_mm: float = float("nan")
+    frame_deg: float = float("nan")
+    model_deg: float = float("nan")
+    flags: list[str] = dataclasses.field(default_factory=list)
 
     def __post_init__(self) -> None:  # the review's count, as the sampler adds it
         self.features.setdefault("review_checks", float(len(self.checks)))
@@ -82,12 +89,27 @@ def perceived_records(perceived, suite: str, index: int) -> list[NodeRecord]:
     """The records of the found nodes of an `evaluation.PerceivedPoses`."""
     if not perceived.estimates:
         return []
-    poses = np.stack([e.pose for e in perceived.estimates])
-    scores = metrics.score_poses(poses, perceived.truth)
-    errors = zip(perceived.estimates, scores.position_mm, scores.angle_deg, strict=True)
+    truth = perceived.truth
+    scores = metrics.score_poses(np.stack([e.pose for e in perceived.estimates]), truth)
+    frames = metrics.score_poses(np.stack([n.frame for n in perceived.nodes]), truth)
+    model = metrics.score_poses(np.stack([e.model_pose for e in perceived.estimates]), truth)
+    centers = 1000 * np.linalg.norm(
+        np.stack([n.center for n in perceived.nodes]) - truth[:, :3, 3], axis=1
+    )
     return [
-        NodeRecord(suite, index, list(e.checks), dict(e.features), float(mm), float(deg))
-        for e, mm, deg in errors
+        NodeRecord(
+            suite,
+            index,
+            list(e.checks),
+            dict(e.features),
+            float(scores.position_mm[k]),
+            float(scores.angle_deg[k]),
+            float(centers[k]),
+            float(frames.angle_deg[k]),
+            float(model.angle_deg[k]),
+            list(node.flags),
+        )
+        for k, (e, node) in enumerate(zip(perceived.estimates, perceived.nodes, strict=True))
     ]
 
 

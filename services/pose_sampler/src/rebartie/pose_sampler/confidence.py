@@ -26,7 +26,7 @@ import numpy as np
 CALIBRATION_FILE = Path(__file__).with_name("confidence_calibration.json")
 FORMAT = "rebartie-confidence-calibration"
 VERSION = 1
-PERCEPTION_FLAGS = ("partial", "sparse", "noisy", "cluttered")
+PERCEPTION_FLAGS = ("partial", "sparse", "noisy", "cluttered", "corner")
 # every feature the sampler records of a pose (`pose_features`)
 SAMPLE_FEATURES = (
     "agreement",  # fraction of samples agreeing with the chosen one
@@ -44,6 +44,8 @@ SAMPLE_FEATURES = (
     "clearance_mm",  # gun clearance at the pose, clipped at 20 mm
     "collides",
     "log_points",  # log10 of the crop's point count
+    "roughness_mm",  # median off-plane scatter of the crop's points round each (sensor noise)
+    "spacing_mm",  # median distance from a crop point to its nearest neighbour (resolution)
     *(f"flag_{name}" for name in PERCEPTION_FLAGS),
 )
 # and the number of the review's own reasons; a calibration uses a subset of all these
@@ -196,12 +198,37 @@ class SampleEvidence:
     anchor_distance_m: float | None
     crop_points: int
     flags: tuple[str, ...]
+    roughness_m: float = 0.0
+    spacing_m: float = 0.0
     side_fraction: float = 1.0
     frame: np.ndarray | None = None
     offset_rad: float = 0.0
     tilt_rad: float = 0.0
     corrected: bool = False
     flipped: bool = False
+
+
+ROUGHNESS_NEIGHBOURS = 12  # a bar's surface is flat to ~0.1 mm over 12 points at 1-3 mm pitch
+ROUGHNESS_QUERIES = 256  # crop points whose neighbourhoods are measured (evenly spread)
+
+
+def crop_texture(cloud: np.ndarray) -> tuple[float, float]:
+    """The crop's `(N, 3)` noise and resolution (metres): the median off-plane scatter
+    (smallest principal standard deviation) of each point's nearest neighbours, and the
+    median distance to a point's nearest neighbour, over at most `ROUGHNESS_QUERIES`
+    points. What tells one sensor (ToF, stereo, structured light, its range) from another
+    at run time; (0, 0) for a crop too small to say."""
+    from scipy.spatial import cKDTree
+
+    if len(cloud) <= ROUGHNESS_NEIGHBOURS:
+        return 0.0, 0.0
+    queries = cloud[:: max(1, len(cloud) // ROUGHNESS_QUERIES)]
+    distances, neighbours = cKDTree(cloud).query(queries, k=ROUGHNESS_NEIGHBOURS)
+    local = cloud[neighbours]  # (Q, k, 3)
+    local = local - local.mean(axis=1, keepdims=True)
+    smallest = np.linalg.eigvalsh(np.einsum("qki,qkj->qij", local, local) / len(local[0]))[:, 0]
+    roughness = float(np.median(np.sqrt(np.clip(smallest, 0.0, None))))
+    return roughness, float(np.median(distances[:, 1]))
 
 
 def needs_review(probability: float, review_below: float, features: dict[str, float]) -> bool:
@@ -243,6 +270,8 @@ def pose_features(evidence: SampleEvidence, checks: tuple[str, ...] = ()) -> dic
         "clearance_mm": float(np.clip(clearance_mm, 0.0, 20.0)),
         "collides": float(evidence.collides),
         "log_points": math.log10(max(evidence.crop_points, 1)),
+        "roughness_mm": 1000 * evidence.roughness_m,
+        "spacing_mm": 1000 * evidence.spacing_m,
     }
     features.update({f"flag_{f}": float(f in evidence.flags) for f in PERCEPTION_FLAGS})
     features["review_checks"] = float(len(checks))

@@ -29,6 +29,7 @@ from rebartie.pose_sampler.confidence import (
     CALIBRATION_FILE,
     ConfidenceCalibration,
     SampleEvidence,
+    crop_texture,
     load_calibration,
     needs_review,
     pose_features,
@@ -295,7 +296,7 @@ class PoseSampler:
         )
         review = review_pose(chosen.pose, evidence, frame, flags, samples, check=chosen.check)
         features = pose_features(
-            _sample_evidence(chosen, evidence, review, samples, frame, len(cloud), flags, sampling),
+            _sample_evidence(chosen, evidence, review, samples, frame, cloud, flags, sampling),
             review.reasons,
         )
         confidence, reasons = self._confidence(features, evidence, review.reasons)
@@ -469,12 +470,13 @@ def _sample_evidence(
     review: PoseReview,
     samples: np.ndarray,
     frame: np.ndarray | None,
-    crop_points: int,
+    cloud: np.ndarray,
     flags: tuple[str, ...],
     sampling,
 ) -> SampleEvidence:
     """The evidence of the chosen candidate that the confidence is computed from."""
     check = review.geometry
+    roughness, spacing = crop_texture(cloud)
     return SampleEvidence(
         samples=samples,
         model_pose=chosen.model_pose,
@@ -486,8 +488,10 @@ def _sample_evidence(
         collides=chosen.collides,
         anchored=chosen.anchored,
         anchor_distance_m=evidence.anchor_distance_m,
-        crop_points=crop_points,
+        crop_points=len(cloud),
         flags=flags,
+        roughness_m=roughness,
+        spacing_m=spacing,
         side_fraction=1.0 if frame is None else camera_side_fraction(samples, frame),
         frame=frame,
         offset_rad=0.0 if check is None else check.offset_rad,
