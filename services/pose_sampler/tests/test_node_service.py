@@ -24,7 +24,9 @@ class ThreadRecordingSampler:
         self.review = review
         pose = np.eye(4)
         reasons = ("partial node (one arm hidden)",)
-        return [PoseEstimate(pose, pose[None], np.ones(1), 1.0, 0.05, False, review_reasons=reasons)
+        checks = (*reasons, "noisy crop")  # the review's own; the confidence trusted one
+        return [PoseEstimate(pose, pose[None], np.ones(1), 1.0, 0.05, False,
+                             review_reasons=reasons, checks=checks)
                 for _ in clouds]  # fmt: skip
 
 
@@ -52,3 +54,4 @@ def test_node_frames_and_flags_reach_the_sampler_and_the_review_comes_back():
     np.testing.assert_array_equal(fake.review["frames"], np.eye(4)[None])
     assert fake.review["node_flags"] == [["partial"]]
     assert pose.needs_review and pose.review_reasons == ["partial node (one arm hidden)"]
+    assert pose.checks == ["partial node (one arm hidden)", "noisy crop"]

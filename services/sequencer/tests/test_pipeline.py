@@ -280,6 +280,7 @@ def test_node_frames_and_flags_go_with_the_crops_and_the_review_comes_back(scrip
         reply = sample(request)
         for pose, flags in zip(reply.poses, request.node_flags, strict=True):
             pose.needs_review, pose.review_reasons = bool(flags), [f"{f} node" for f in flags]
+            pose.checks = [*pose.review_reasons, "small gun clearance: 2.5 mm"]  # trusted
         return reply
 
     scripted.perceive, scripted.sample = flagged_perception, reviewing_sampler
@@ -290,3 +291,4 @@ def test_node_frames_and_flags_go_with_the_crops_and_the_review_comes_back(scrip
     assert sampling.node_flags == [[], [], ["partial"], [], [], []]
     assert [node.needs_review for node in result.nodes] == [False, False, True, False, False, False]
     assert result.nodes[2].review_reasons == ["partial node"]
+    assert result.nodes[0].checks == ["small gun clearance: 2.5 mm"]  # kept, though unflagged

@@ -343,7 +343,9 @@ class SampledPose(BaseModel):
     whether the pose was `refined` on the cloud's two bars after sampling, whether its
     tying point was `anchored` on the given node center, whether it was `flipped` to the
     camera side of the node's frame, and `needs_review` with the `review_reasons` when the
-    pose is not corroborated (samples, geometry, clearance or perception disagree)."""
+    pose is not corroborated (samples, geometry, clearance or perception disagree);
+    `checks` the review's own reasons whether or not the pose was flagged (a calibrated
+    confidence may trust a pose they doubt)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -358,6 +360,7 @@ class SampledPose(BaseModel):
     flipped: bool = False
     needs_review: bool = False
     review_reasons: list[str] = Field(default_factory=list)
+    checks: list[str] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _consistent(self) -> SampledPose:

@@ -202,6 +202,7 @@ def sampled_pose(estimate: PoseEstimate) -> SampledPose:
         flipped=bool(estimate.flipped),
         needs_review=estimate.needs_review,
         review_reasons=list(estimate.review_reasons),
+        checks=list(estimate.checks),
     )
 
 

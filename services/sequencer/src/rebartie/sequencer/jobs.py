@@ -133,7 +133,9 @@ class NodePlan(BaseModel):
     was `refined` on the node's bars, whether its position is perception's `center`
     (`anchored`; else the model's own tying point), perception `flags`; `needs_review`
     with its `review_reasons` where the pose is not corroborated (samples, geometry,
-    clearance or perception disagree): an operator should look before the robot ties."""
+    clearance or perception disagree): an operator should look before the robot ties;
+    `checks` the sampler's review of the pose, also where the calibrated confidence trusts
+    it (empty in jobs stored before it was kept)."""
 
     index: int
     center: Vector3
@@ -146,6 +148,7 @@ class NodePlan(BaseModel):
     anchored: bool = False
     needs_review: bool = False
     review_reasons: list[str] = Field(default_factory=list)
+    checks: list[str] = Field(default_factory=list)
     flags: list[str] = Field(default_factory=list)
     crop_points: int
 

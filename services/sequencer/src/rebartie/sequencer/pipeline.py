@@ -379,6 +379,7 @@ def assemble_result(
             anchored=sampled.anchored,
             needs_review=sampled.needs_review,
             review_reasons=list(sampled.review_reasons),
+            checks=list(sampled.checks),
             flags=list(node.flags),
             crop_points=len(node.crop),
         )
