@@ -15,6 +15,7 @@ from rebartie.pose_sampler.review import (
     ReviewBounds,
     bisector_offset,
     facing_camera_side,
+    held_to_frame,
     review_pose,
     settle_on_geometry,
 )
@@ -204,3 +205,14 @@ def test_bad_bounds_are_refused():
         ReviewBounds(bisector_rad=0.3, disagree_rad=0.2)
     with pytest.raises(ValueError, match="side_split"):
         ReviewBounds(side_split=0.7)
+
+
+def test_a_pose_within_each_bound_but_over_them_together_is_held_to_the_frame(frame):
+    pose = turned(frame, rz_deg=90.0 + 8.0, rx_deg=8.0)  # x 8 deg off bisector y, z 8 off
+    check = settle_on_geometry(pose, frame)
+    assert not check.corrected  # each within 10 degrees: kept by the geometry check
+    held = held_to_frame(check.pose, frame)
+    assert math.degrees(metrics.rotation_error(check.pose, frame)) > 10.0
+    np.testing.assert_allclose(held[:3, :3], turned(frame, rz_deg=90.0)[:3, :3], atol=EXACT)
+    np.testing.assert_allclose(held[:3, 3], pose[:3, 3], atol=EXACT)  # not moved
+    assert held_to_frame(turned(frame, rz_deg=5.0, rx_deg=5.0), frame) is None

@@ -178,6 +178,22 @@ def test_a_pose_off_the_bars_bisector_is_corrected_and_flagged(sampler):
     assert estimate.features["review_checks"] == 1.0
 
 
+def test_a_final_pose_over_10_degrees_from_the_frame_takes_the_frame(sampler):
+    rng = np.random.default_rng(10)
+    frame = se3.random_transform(rng, translation_scale=0.1)
+    x_off = se3.make_transform(se3.so3_exp([0.0, 0.0, np.radians(8.0)]), np.zeros(3))
+    tilt = se3.make_transform(se3.so3_exp([np.radians(8.0), 0.0, 0.0]), np.zeros(3))
+    samples = np.stack([frame @ x_off @ tilt] * 4)
+    cloud = frame[:3, 3] + rng.normal(0, 0.01, (50, 3))  # no bars: no refinement
+    far_scene = scene_trees([np.full((5, 3), 10.0)])[0]
+    estimate = sampler._estimate(
+        samples, cloud, far_scene, None, frame, (), sampler.config.sampling
+    )
+    assert np.degrees(metrics.rotation_error(estimate.pose, frame, symmetric=False)) < 1e-6
+    np.testing.assert_allclose(estimate.pose[:3, 3], samples[0, :3, 3], atol=1e-9)
+    assert estimate.features["frame_deg"] < 1e-6 and estimate.features["corrected"] == 1.0
+
+
 def test_confidence_is_the_calibrated_probability_and_sets_the_flag(sampler):
     rng = np.random.default_rng(9)
     frame = se3.random_transform(rng, translation_scale=0.1)

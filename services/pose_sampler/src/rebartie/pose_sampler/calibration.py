@@ -181,13 +181,13 @@ def outcomes(records: list[NodeRecord]) -> np.ndarray:
 
 
 def fit_calibration(
-    records: list[NodeRecord], fitted_on: dict, l2: float = 1.0
+    records: list[NodeRecord], fitted_on: dict, l2: float = 1.0, features=MODEL_FEATURES
 ) -> ConfidenceCalibration:
-    """A logistic calibration of those `MODEL_FEATURES` that vary over `records` (a
-    constant one says nothing), fitted on them, its review bound chosen on the same
-    records (`review_bound`)."""
-    varying = feature_matrix(records).std(0) > 0
-    names = tuple(name for name, keep in zip(MODEL_FEATURES, varying, strict=True) if keep)
+    """A logistic calibration of those `features` that vary over `records` (a constant
+    one says nothing), fitted on them, its review bound chosen on the same records
+    (`review_bound`)."""
+    varying = feature_matrix(records, features).std(0) > 0
+    names = tuple(name for name, keep in zip(features, varying, strict=True) if keep)
     mean, scale, coef, intercept = fit_logistic(
         feature_matrix(records, names), outcomes(records), l2
     )

@@ -12,6 +12,7 @@ from rebartie.pose_sampler.calibration import (
     GOAL_CLEAN_FLAGGED,
     GOAL_WRONG_UNFLAGGED,
     REALISM_SUITES,
+    STRICT_DEG,
     NodeRecord,
     Reliability,
     calibrate_command,
@@ -22,6 +23,7 @@ from rebartie.pose_sampler.calibration import (
     reliability,
 )
 from rebartie.pose_sampler.confidence import ConfidenceCalibration
+from rebartie.shared import metrics
 
 DIAGRAM = "reliability.png"
 GROUPS = {"clean (Table I: test-2/5/8)": CLEAN_SUITES, "realism (real-*)": REALISM_SUITES}
@@ -108,6 +110,58 @@ def _suite_rows(calibration, held_out: list[NodeRecord]) -> list[str]:
     return rows
 
 
+def wrong_pose_causes(record: NodeRecord) -> tuple[str, ...]:
+    """Where a wrong pose's error comes from: its position is perception's node center
+    and that is off (`center`), or the sampler's (`position`); its angle is off with
+    perception's frame as far off (`frame`), or with the frame within the bound
+    (`angle`: the sampler or its review turned it away). Empty for a right pose or a
+    record without perception's errors."""
+    if record.right or np.isnan(record.center_mm):
+        return ()
+    causes = []
+    if record.position_mm > metrics.STRICT_MM:
+        at_center = abs(record.position_mm - record.center_mm) < 0.5
+        causes.append(
+            "center" if at_center and record.center_mm > metrics.STRICT_MM else "position"
+        )
+    if record.angle_deg > STRICT_DEG:
+        causes.append("frame" if record.frame_deg > STRICT_DEG else "angle")
+    return tuple(causes)
+
+
+CAUSES = {
+    "center": "position: perception's center off",
+    "position": "position: the sampler's",
+    "frame": "angle: perception's frame off too",
+    "angle": "angle: the sampler's (frame right)",
+}
+
+
+def _cause_rows(held_out: list[NodeRecord]) -> list[str]:
+    """Markdown rows per suite of the held-out scenes: wrong poses by where their error
+    comes from (`wrong_pose_causes`; a pose off in both position and angle counts in
+    both), and perception's center error (median / p90 mm) at every found node."""
+    rows = ["| suite | poses | wrong | " + " | ".join(CAUSES.values())
+            + " | center error median / p90 (mm) |",
+            "| --- | ---: | ---: | " + "---: | " * len(CAUSES) + "---: |"]  # fmt: skip
+    for suite in (*CLEAN_SUITES, *REALISM_SUITES):
+        group = [r for r in _in(held_out, (suite,)) if not np.isnan(r.center_mm)]
+        if not group:
+            continue
+        counts = {cause: 0 for cause in CAUSES}
+        for record in group:
+            for cause in wrong_pose_causes(record):
+                counts[cause] += 1
+        wrong = int(len(group) - outcomes(group).sum())
+        center = np.array([r.center_mm for r in group])
+        rows.append(
+            f"| {suite} | {len(group)} | {wrong} | "
+            + " | ".join(str(counts[c]) for c in CAUSES)
+            + f" | {np.median(center):.1f} / {np.percentile(center, 90):.1f} |"
+        )
+    return rows
+
+
 def _model_rows(calibration: ConfidenceCalibration) -> list[str]:
     """Markdown rows: each feature's coefficient per standard deviation, its mean and sd."""
     rows = ["| feature | coefficient (per sd) | training mean | training sd |",
@@ -186,6 +240,17 @@ def write_calibration_report(
         "Per suite, held out:",
         "",
         *_suite_rows(calibration, held_out),
+        "",
+        "## Where the wrong poses come from (held out)",
+        "",
+        "A pose's tying point is perception's node center (anchored) and its frame is "
+        "checked against perception's node frame, so a wrong pose is either perception's "
+        f"error carried over or the sampler's. Position: off by over {metrics.STRICT_MM:g} mm "
+        "with the pose at perception's center, itself that far from the true center, or "
+        f"not. Angle: off by over {STRICT_DEG:g} deg with perception's frame as far off, "
+        "or with the frame within it. A pose off in both counts in both.",
+        "",
+        *_cause_rows(held_out),
         "",
     ]
     (out / "calibration.md").write_text("\n".join(lines))

@@ -226,7 +226,7 @@ def crop_texture(cloud: np.ndarray) -> tuple[float, float]:
     distances, neighbours = cKDTree(cloud).query(queries, k=ROUGHNESS_NEIGHBOURS)
     local = cloud[neighbours]  # (Q, k, 3)
     local = local - local.mean(axis=1, keepdims=True)
-    smallest = np.linalg.eigvalsh(np.einsum("qki,qkj->qij", local, local) / len(local[0]))[:, 0]
+    smallest = np.linalg.eigvalsh(local.transpose(0, 2, 1) @ local / len(local[0]))[:, 0]
     roughness = float(np.median(np.sqrt(np.clip(smallest, 0.0, None))))
     return roughness, float(np.median(distances[:, 1]))
 

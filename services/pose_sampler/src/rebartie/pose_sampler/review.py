@@ -179,6 +179,26 @@ def settle_on_geometry(
     return GeometryCheck(final, flipped, abs(offset), tilt, True, again is not None)
 
 
+def held_to_frame(
+    pose: np.ndarray, frame: np.ndarray, bounds: ReviewBounds | None = None
+) -> np.ndarray | None:
+    """The frame `(4, 4)` turned onto its bisector nearest the pose `(4, 4)`, at the pose's
+    position, when the pose's rotation ended farther than `bounds.tilt_rad` from it; None
+    when the pose stays within it.
+
+    Applied to the chosen pose after its refinement: x and z each within their bounds can
+    still add up to more, and a corrected pose's refinement may tilt z up to
+    `disagree_rad`; on the training scenes (0-9 of the calibration suites) perception's
+    frame was within 10 degrees of the truth for 10 of the 11 poses that ended over 10
+    degrees from it, which were themselves within 10 degrees for 2."""
+    bounds = bounds or ReviewBounds()
+    _, k = bisector_offset(pose, frame)
+    nearest = quarter_turned(frame, k, pose[:3, 3])
+    if se3.rotation_angle(pose[:3, :3], nearest[:3, :3]) <= bounds.tilt_rad:
+        return None
+    return nearest
+
+
 def tilt_from(pose: np.ndarray, frame: np.ndarray) -> float:
     """Angle (rad) between the pose's z and the frame's z."""
     return math.acos(float(np.clip(pose[:3, 2] @ frame[:3, 2], -1.0, 1.0)))

@@ -51,6 +51,7 @@ from rebartie.pose_sampler.review import (
     ReviewBounds,
     camera_side_fraction,
     facing_camera_side,
+    held_to_frame,
     review_pose,
     settle_on_geometry,
     within_bounds,
@@ -286,6 +287,7 @@ class PoseSampler:
             chosen = taught_choice(candidates)
         else:
             chosen = self._first_clearing(samples, ranked, cloud, scene, anchor, frame, sampling)
+            chosen = self._held_to_frame(chosen, frame, scene)
         own_point = chosen.model_pose[:3, 3]  # the refinement turns about it
         evidence = PoseEvidence(
             agreement=agreeing_fraction(samples, chosen.index, *_agreement(sampling)),
@@ -330,6 +332,17 @@ class PoseSampler:
                 return candidate
             clearing = clearing or candidate
         return clearing or first
+
+    def _held_to_frame(self, chosen: _Candidate, frame, scene) -> _Candidate:
+        """The chosen candidate, or perception's frame at its tying point where its final
+        pose ended farther from the frame than the review allows (`review.held_to_frame`),
+        with the gun's clearance there; the model's pose and its review stay as they were."""
+        held = None if frame is None else held_to_frame(chosen.pose, frame)
+        if held is None:
+            return chosen
+        check = dataclasses.replace(chosen.check, pose=held, corrected=True, refined=False)
+        return self._scored(chosen.index, chosen.model_pose, held, check, scene,
+                            chosen.refined, chosen.anchored, chosen.refine_turn_rad)  # fmt: skip
 
     def _confidence(
         self, features: dict[str, float], evidence: PoseEvidence, checks: tuple[str, ...]
