@@ -1,7 +1,10 @@
 """Point-cloud scans as NumPy arrays: read and write `.ply`, `.pcd`, `.xyz` and `.npz` files.
 
-Everything is parsed with NumPy so that a malformed file is refused with a `ScanError`
-that names the file and the problem, never a traceback.
+Each format is decoded by a maintained library where one reads the same files as fast
+(pypcd4 for binary and binary_compressed PCD bodies, rosbags, laspy, pye57, Open3D for depth
+images), else by NumPy (PLY, ascii PCD, XYZ, NPZ: see each module for the measurement), and
+checked by our own code before and after, so that a malformed file is refused with a
+`ScanError` that names the file and the problem, never a traceback.
 
 Accepted contents:
 - `.ply`: ascii, binary_little_endian or binary_big_endian; a `vertex` element with x, y, z

@@ -54,12 +54,14 @@ def checked_colors(name: str, colors: np.ndarray) -> np.ndarray:
     return np.clip(colors, 0.0, 1.0).astype(np.float32)
 
 
-def numeric_columns(lines: list[bytes], n_columns: int, what: str) -> np.ndarray:
-    """Parse text rows into `(len(lines), n_columns)` float64; FormatError naming the row."""
-    if not lines:
+def numeric_columns(lines: list[bytes] | io.BytesIO, n_columns: int, what: str) -> np.ndarray:
+    """Parse text rows (lines, or a stream of them: blank lines skipped, `#` not a comment)
+    into `(rows, n_columns)` float64; FormatError naming the row."""
+    if isinstance(lines, list) and not lines:
         return np.empty((0, n_columns))
+    comments = None if isinstance(lines, io.BytesIO) else "#"
     try:
-        table = np.loadtxt(lines, dtype=np.float64, ndmin=2)
+        table = np.loadtxt(lines, dtype=np.float64, ndmin=2, comments=comments)
     except ValueError as error:
         raise FormatError(f"bad {what} data: {error}".split("; use `usecols`")[0]) from None
     if table.shape[1] != n_columns:
@@ -68,12 +70,17 @@ def numeric_columns(lines: list[bytes], n_columns: int, what: str) -> np.ndarray
 
 
 def text_rows(lines: list[bytes], fields: list[RowField], what: str) -> np.ndarray:
-    """Structured rows from text lines, each value checked against and cast to its declared type.
+    """Structured rows from text lines, each value checked against and cast to its declared type."""
+    return typed_rows(numeric_columns(lines, sum(c for _, _, c in fields), what), fields, what)
+
+
+def typed_rows(table: np.ndarray, fields: list[RowField], what: str) -> np.ndarray:
+    """Structured rows from a float64 table `(rows, columns)`, each value checked against and
+    cast to its field's type.
 
     A packed rgb float keeps its bits through float32.
     """
-    table = numeric_columns(lines, sum(count for _, _, count in fields), what)
-    rows = np.empty(len(lines), row_dtype(fields))
+    rows = np.empty(len(table), row_dtype(fields))
     column = 0
     for name, dtype, count in fields:
         values = table[:, column : column + count]

@@ -1,4 +1,8 @@
-"""LZF decompression, as PCL's binary_compressed PCD files use it (the C `lzf` library)."""
+"""LZF decompression, as PCL's binary_compressed PCD files use it (the C `lzf` library).
+
+The PCD reader leaves LZF to pypcd4, which calls the same library; this stays for callers
+of `scan_io.lzf_decompress`.
+"""
 
 from __future__ import annotations
 

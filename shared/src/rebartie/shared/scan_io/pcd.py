@@ -1,28 +1,44 @@
-"""PCD scans: read DATA ascii, binary or binary_compressed; write ascii or binary."""
+"""PCD scans: read DATA ascii, binary or binary_compressed; write ascii or binary.
+
+Reading is our strict header check, then a decoder per DATA, chosen by measurement on 1M
+points (`shared/bench/bench_scan_read.py`):
+- binary and binary_compressed bodies: pypcd4 (LZF by the C `lzf` library), after our
+  checks of the body's size, size words and LZF result; pypcd4's own header parser is
+  too loose to trust (it stops after 10 lines, needs COUNT and WIDTH), so it is handed a
+  header it composed itself from ours, its fields named by position;
+- ascii bodies: NumPy's `loadtxt` and our row and type checks (`common.typed_rows`).
+  pypcd4 (NumPy's `loadtxt` too, straight into the field types) and Open3D are about a
+  quarter faster, but pypcd4 splits rows on single spaces only (a tab or two spaces
+  refused), and Open3D reads a bad value as 0, and a short, missing or extra row as
+  uninitialised memory or nothing, without an error.
+"""
 
 from __future__ import annotations
 
+import io
 import re
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numpy as np
+import pypcd4
 
 from rebartie.shared.scan_io.common import (
     FormatError,
     RowField,
     check_count,
     color_bytes,
+    numeric_columns,
     row_dtype,
     split_header,
-    text_rows,
     text_table,
+    typed_rows,
     xyz_columns,
 )
-from rebartie.shared.scan_io.lzf import lzf_decompress
 
 _PCD_END = re.compile(rb"^DATA[^\n]*\n", re.MULTILINE)
 _PCD_TYPES = {"F": "f", "I": "i", "U": "u"}
+_PCD_LETTERS = {kind: letter for letter, kind in _PCD_TYPES.items()}
 PCD_WRITE_ENCODINGS = ("ascii", "binary")
 
 _Default = TypeVar("_Default", bound=int | None)
@@ -63,13 +79,15 @@ def read_pcd(data: bytes, max_points: int) -> tuple[np.ndarray, np.ndarray | Non
         raise FormatError(f"PCD FIELDS lack {', '.join(missing)}")
     if any(header.counts[header.fields.index(axis)] != 1 for axis in "xyz"):
         raise FormatError("PCD fields x, y, z must have COUNT 1")
-    body = data[start:]
     if header.data == "ascii":
-        table = _pcd_ascii_rows(body, header)
-    elif header.data == "binary":
-        table = _pcd_binary_rows(body, header)
+        table = _pcd_ascii_rows(data[start:], header)
     else:
-        table = _pcd_compressed_rows(body, header)
+        body = memoryview(data)[start:]
+        if header.data == "binary":
+            _check_binary_size(len(body), header)
+        else:
+            _check_compressed_sizes(body, header)
+        table = _decoded_rows(body, header)
     return xyz_columns(table), _pcd_colors(table)
 
 
@@ -132,55 +150,79 @@ def _pcd_dtype(kind: str, size: int) -> np.dtype:
 
 
 def _pcd_ascii_rows(body: bytes, header: _PcdHeader) -> np.ndarray:
-    """Structured rows of an ASCII PCD body, each value cast to its declared type."""
-    lines = [line for line in body.splitlines() if line.strip()]
-    if len(lines) != header.points:
-        raise FormatError(f"header declares {header.points} points but {len(lines)} rows follow")
-    return text_rows(lines, header.row_fields(), "point")
+    """Structured rows of an ASCII PCD body, each value cast to its declared type; NumPy
+    parses the body as one stream (splitting it into lines first cost a tenth more)."""
+    fields = header.row_fields()
+    n_columns = sum(count for _, _, count in fields)
+    if not body or body.isspace():
+        table = np.empty((0, n_columns))
+    else:
+        table = numeric_columns(io.BytesIO(body), n_columns, "point")
+    if len(table) != header.points:
+        raise FormatError(f"header declares {header.points} points but {len(table)} rows follow")
+    return typed_rows(table, fields, "point")
 
 
-def _pcd_binary_rows(body: bytes, header: _PcdHeader) -> np.ndarray:
-    """Structured rows of a binary (row-major) PCD body, viewed without a copy."""
-    dtype = header.row_dtype()
-    needed = header.points * dtype.itemsize
-    if len(body) < needed:
+def _check_binary_size(available: int, header: _PcdHeader) -> None:
+    """Refuse a binary body shorter than the header declares, or a row or more longer."""
+    itemsize = header.row_dtype().itemsize
+    needed = header.points * itemsize
+    if available < needed:
         raise FormatError(
             f"truncated: header declares {header.points} points ({needed} bytes), "
-            f"only {len(body)} bytes follow"
+            f"only {available} bytes follow"
         )
-    if len(body) - needed >= max(dtype.itemsize, 1):
+    if available - needed >= max(itemsize, 1):
         raise FormatError(
-            f"header declares {header.points} points but {len(body) - needed} further bytes follow"
+            f"header declares {header.points} points but {available - needed} further bytes follow"
         )
-    return np.frombuffer(body, dtype, header.points)
 
 
-def _pcd_compressed_rows(body: bytes, header: _PcdHeader) -> np.ndarray:
-    """Structured rows of a binary_compressed PCD body: LZF of the fields one after another."""
+def _check_compressed_sizes(body: memoryview, header: _PcdHeader) -> None:
+    """Refuse binary_compressed size words that disagree with the header or the file."""
     if len(body) < 8:
         raise FormatError("truncated: binary_compressed data has no size words")
     compressed, raw = (int(v) for v in np.frombuffer(body, "<u4", 2))
-    dtype = header.row_dtype()
-    if raw != header.points * dtype.itemsize:
+    needed = header.points * header.row_dtype().itemsize
+    if raw != needed:
         raise FormatError(
-            f"binary_compressed data unpacks to {raw} bytes, "
-            f"{header.points} points need {header.points * dtype.itemsize}"
+            f"binary_compressed data unpacks to {raw} bytes, {header.points} points need {needed}"
         )
     if len(body) - 8 < compressed:
         raise FormatError(
             f"truncated: {compressed} compressed bytes declared, {len(body) - 8} present"
         )
-    columns = lzf_decompress(body[8 : 8 + compressed], raw)
-    rows = np.empty(header.points, dtype)
-    offset = 0
-    for name in header.fields:
-        field = dtype[name]
-        values = np.frombuffer(
-            columns, field.base, header.points * int(np.prod(field.shape)), offset
-        )
-        rows[name] = values.reshape((header.points, *field.shape))
-        offset += values.nbytes
-    return rows
+
+
+def _decoded_rows(body: memoryview, header: _PcdHeader) -> np.ndarray:
+    """Structured rows of a checked binary or binary_compressed body, decoded by pypcd4.
+
+    pypcd4 reads a header it composed from ours, with the fields named by position (its
+    header pattern cuts a name at a ':' or '/'); our row dtype then names them. A
+    corrupt LZF stream is the only failure left after the size checks.
+    """
+    metadata = pypcd4.MetaData.model_validate(
+        {
+            "fields": tuple(f"f{number}" for number in range(len(header.fields))),
+            "size": tuple(dtype.itemsize for dtype in header.dtypes),
+            "type": tuple(_PCD_LETTERS[dtype.kind] for dtype in header.dtypes),
+            "count": tuple(header.counts),
+            "width": header.width,
+            "height": header.height,
+            "points": header.points,
+            "data": header.data,
+        }
+    )
+    stream = io.BytesIO(metadata.compose_header().encode("ascii") + body)
+    try:  # pypcd4 asks for a BufferedReader, and only iterates, reads and seeks
+        rows = pypcd4.PointCloud.from_fileobj(cast(io.BufferedReader, stream)).pc_data
+    except ValueError:  # the C decoder: a literal run or back reference past either end
+        raise FormatError("corrupt LZF data: a run or back reference past either end") from None
+    except TypeError:  # the C decoder's None: the output did not fit the declared size
+        raise FormatError("corrupt LZF data: unpacks to more bytes than declared") from None
+    except RuntimeError:  # pypcd4's own check of the decompressed size
+        raise FormatError("corrupt LZF data: unpacks to fewer bytes than declared") from None
+    return rows.view(header.row_dtype())
 
 
 def _pcd_colors(table: np.ndarray) -> np.ndarray | None:

@@ -1,4 +1,15 @@
-"""PLY scans: read the vertex element (ascii or binary, other elements skipped), write one."""
+"""PLY scans: read the vertex element (ascii or binary, other elements skipped), write one.
+
+Read with our own header check and NumPy, no PLY library, by measurement on 1M points
+(`shared/bench/bench_scan_read.py --libraries`):
+- binary: a NumPy view of the vertex rows. plyfile reads the same files, but fast only when
+  it can memory-map a file on disk, and then it reads every element (faces too); from
+  memory (an upload) it goes row by row in Python: 17 s against 0.04 s. Open3D's tensor
+  reader: 0.2 s, from a path only.
+- ascii: NumPy's loadtxt and our row and type checks. Open3D's reader is three times faster
+  but returns uninitialised memory for a row it cannot parse (with a log warning only) and
+  takes extra or misaligned rows silently; plyfile takes 19 s.
+"""
 
 from __future__ import annotations
 
