@@ -178,7 +178,7 @@ def _finish(
         raise ScanError(f"{name}: {len(points)} points exceed the limit of {max_points}")
     absent = no_return_mask(points)
     keep = ~absent
-    nonfinite = keep & ~np.isfinite(points).all(axis=1)
+    nonfinite = keep & ~_finite_mask(points)
     n_bad, n_present = int(nonfinite.sum()), int(keep.sum())
     if n_bad > max_nonfinite_fraction * n_present:
         raise ScanError(
@@ -186,9 +186,10 @@ def _finish(
             f"(more than {max_nonfinite_fraction:.2%} are refused)"
         )
     keep &= ~nonfinite
+    every = bool(keep.all())  # the common case: no copy of what the reader gave, if writable
     if colors is not None:
-        colors = checked_colors(name, colors[keep])
-    points = np.ascontiguousarray(points[keep], dtype=np.float64)
+        colors = checked_colors(name, colors if every else colors[keep])
+    points = np.require(points if every else points[keep], np.float64, ["C", "W"])
     if len(points) == 0:
         n_absent = int(absent.sum())
         detail = f" ({n_absent} no-return points: all zero or all NaN)" if n_absent else ""
@@ -199,5 +200,11 @@ def _finish(
 def no_return_mask(points: np.ndarray) -> np.ndarray:
     """Mask `(N,)` of the points `(N, 3)` a sensor marks as "no return": all three
     coordinates zero (ToF and stereo cameras) or all NaN (PCL's organised clouds)."""
-    zero = ~np.any(points, axis=1)  # NaN counts as non-zero here
-    return zero | np.isnan(points).all(axis=1)
+    x, y, z = np.asarray(points).T  # column by column: six times faster than along axis 1
+    return ((x == 0) & (y == 0) & (z == 0)) | (np.isnan(x) & np.isnan(y) & np.isnan(z))
+
+
+def _finite_mask(points: np.ndarray) -> np.ndarray:
+    """Mask `(N,)` of the points `(N, 3)` whose three coordinates are finite."""
+    x, y, z = np.asarray(points).T
+    return np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
