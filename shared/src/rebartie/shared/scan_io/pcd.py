@@ -1,16 +1,18 @@
 """PCD scans: read DATA ascii, binary or binary_compressed; write ascii or binary.
 
 Reading is our strict header check, then a decoder per DATA, chosen by measurement on 1M
-points (`shared/bench/bench_scan_read.py`):
+points (`shared/bench/bench_scan_read.py --libraries`, a shared 2-core machine):
 - binary and binary_compressed bodies: pypcd4 (LZF by the C `lzf` library), after our
-  checks of the body's size, size words and LZF result; pypcd4's own header parser is
-  too loose to trust (it stops after 10 lines, needs COUNT and WIDTH), so it is handed a
-  header it composed itself from ours, its fields named by position;
-- ascii bodies: NumPy's `loadtxt` and our row and type checks (`common.typed_rows`).
-  pypcd4 (NumPy's `loadtxt` too, straight into the field types) and Open3D are about a
-  quarter faster, but pypcd4 splits rows on single spaces only (a tab or two spaces
-  refused), and Open3D reads a bad value as 0, and a short, missing or extra row as
-  uninitialised memory or nothing, without an error.
+  checks of the body's size, size words and LZF result: as fast as the NumPy view it
+  replaces on binary (0.05 s with our checks), a tenth slower on binary_compressed (it
+  copies each field out); Open3D's tensor reader takes 0.3 s. pypcd4's own header parser
+  is too loose to trust (it stops after 10 lines, needs COUNT and WIDTH, cuts names at
+  ':'), so it is handed a header it composed itself from ours, fields named by position.
+- ascii bodies: NumPy's `loadtxt` over the body as one stream and our row and type checks
+  (`common.typed_rows`), 1.9 s. pypcd4 (NumPy's `loadtxt` too) and Open3D take 1.8-2.2 s,
+  but pypcd4 splits rows on single spaces only (a tab or two spaces refused), and Open3D
+  reads a bad value as 0, and a short, missing or extra row as uninitialised memory or
+  nothing, without an error.
 """
 
 from __future__ import annotations

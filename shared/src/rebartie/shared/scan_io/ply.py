@@ -1,14 +1,14 @@
 """PLY scans: read the vertex element (ascii or binary, other elements skipped), write one.
 
 Read with our own header check and NumPy, no PLY library, by measurement on 1M points
-(`shared/bench/bench_scan_read.py --libraries`):
-- binary: a NumPy view of the vertex rows. plyfile reads the same files, but fast only when
-  it can memory-map a file on disk, and then it reads every element (faces too); from
-  memory (an upload) it goes row by row in Python: 17 s against 0.04 s. Open3D's tensor
-  reader: 0.2 s, from a path only.
-- ascii: NumPy's loadtxt and our row and type checks. Open3D's reader is three times faster
-  but returns uninitialised memory for a row it cannot parse (with a log warning only) and
-  takes extra or misaligned rows silently; plyfile takes 19 s.
+(`shared/bench/bench_scan_read.py --libraries`, a shared 2-core machine):
+- binary: a NumPy view of the vertex rows, 0.03 s. plyfile reads the same files, as fast
+  only when it can memory-map a file on disk, and then it reads every element (faces
+  too); from memory (an upload) it goes row by row in Python: 15 s. Open3D's tensor
+  reader: 0.17 s, from a path only.
+- ascii: NumPy's loadtxt and our row and type checks, 3.7 s. Open3D's reader takes 1.0 s
+  but returns uninitialised memory for a row it cannot parse (with a log warning only)
+  and takes extra or misaligned rows silently; plyfile takes 15 s.
 """
 
 from __future__ import annotations
