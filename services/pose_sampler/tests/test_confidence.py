@@ -1,5 +1,6 @@
 """The confidence calibrator: the shipped file, its refusals, the fit and the reliability."""
 
+import dataclasses
 import json
 import math
 
@@ -7,10 +8,14 @@ import numpy as np
 import pytest
 
 from rebartie.pose_sampler.calibration import (
+    FOLDS,
     NodeRecord,
     _cached_scene,
     cache_path,
+    cross_fitted,
+    fit_calibration,
     reliability,
+    review_bound,
     write_records,
 )
 from rebartie.pose_sampler.confidence import (
@@ -151,3 +156,24 @@ def test_crop_texture_measures_the_noise_and_the_pitch_and_moves_with_the_crop()
         crop_texture(se3.transform_points(motion, noisy)), crop_texture(noisy), atol=1e-9
     )
     assert crop_texture(plane[:5]) == (0.0, 0.0)
+
+
+def test_the_review_bound_is_chosen_on_out_of_fold_probabilities():
+    rng = np.random.default_rng(31)
+    base, records = evidence_features(rng), []
+    for index in range(10):
+        for _ in range(40):
+            features = {**base, "agreement": float(rng.random())}
+            right = rng.random() < 1 / (1 + math.exp(-3 * (features["agreement"] - 0.3)))
+            suite = "real-tof" if index % 2 else "test-8"
+            records.append(NodeRecord(suite, index, [], features, 1.0 if right else 9.0, 1.0))
+    names = ("agreement", "clearance_mm")
+    probability = cross_fitted(records, names, 1.0)
+    fold_0 = [i for i, r in enumerate(records) if r.index % FOLDS == 0]
+    changed = [dataclasses.replace(r, position_mm=9.0) if r.index % FOLDS == 0 else r
+               for r in records]  # fmt: skip
+    # a fold's probabilities come from a fit without it: its own outcomes do not move them
+    np.testing.assert_array_equal(cross_fitted(changed, names, 1.0)[fold_0], probability[fold_0])
+    calibration = fit_calibration(records, {}, 1.0, names)
+    assert calibration.review_below == review_bound(records, probability)
+    assert round(calibration.review_below, 3) == calibration.review_below  # a 0.001 grid

@@ -26,6 +26,7 @@ from rebartie.pose_sampler.confidence import (
     SAMPLE_FEATURES,
     VERSION,
     ConfidenceCalibration,
+    derived_features,
     fit_logistic,
     needs_review,
 )
@@ -41,7 +42,9 @@ MODEL_FEATURES = (
     "agreement", "spread_deg", "refine_turn_deg", "offset_deg", "tilt_deg", "frame_deg",
     "anchor_log_mm", "clearance_mm", "log_points", "flag_partial", "flag_sparse",
     "flag_noisy", "flag_cluttered", "review_checks",
+    "roughness_log_mm", "spacing_log_mm", "spread_log_mm", "flag_corner",
 )  # fmt: skip
+FOLDS = 5  # the review bound is chosen on out-of-fold probabilities (scene index mod 5)
 CACHE_KEY = f"v{VERSION}:" + ",".join(SAMPLE_FEATURES)
 STRICT_DEG = max(metrics.STRICT_DEG)
 # the goals: wrong poses without the flag over the realism suites, flagged on clean scans
@@ -67,8 +70,10 @@ class NodeRecord:
     model_deg: float = float("nan")
     flags: list[str] = dataclasses.field(default_factory=list)
 
-    def __post_init__(self) -> None:  # the review's count, as the sampler adds it
+    def __post_init__(self) -> None:  # the review's count and the logs, as the sampler adds them
         self.features.setdefault("review_checks", float(len(self.checks)))
+        for name, value in derived_features(self.features).items():
+            self.features.setdefault(name, value)
 
     @property
     def right(self) -> bool:
@@ -184,18 +189,39 @@ def fit_calibration(
     records: list[NodeRecord], fitted_on: dict, l2: float = 1.0, features=MODEL_FEATURES
 ) -> ConfidenceCalibration:
     """A logistic calibration of those `features` that vary over `records` (a constant
-    one says nothing), fitted on them, its review bound chosen on the same records
-    (`review_bound`)."""
+    one says nothing), fitted on them, its review bound chosen on the same records'
+    out-of-fold probabilities (`cross_fitted`, `review_bound`): a fit is surer of the
+    poses it was fitted on, so a bound chosen on them let twice the goal's wrong poses
+    through on scenes it had not seen (5 folds of training scenes 0-9: 7-10 of 795
+    realism poses, against 4-5 with out-of-fold probabilities)."""
+    fitted = _fitted(records, features, l2, fitted_on)
+    bound = review_bound(records, cross_fitted(records, features, l2))
+    return dataclasses.replace(fitted, review_below=bound)
+
+
+def _fitted(records, features, l2: float, fitted_on: dict) -> ConfidenceCalibration:
+    """The logistic calibration of `records` over those of `features` that vary."""
     varying = feature_matrix(records, features).std(0) > 0
     names = tuple(name for name, keep in zip(features, varying, strict=True) if keep)
     mean, scale, coef, intercept = fit_logistic(
         feature_matrix(records, names), outcomes(records), l2
     )
-    fitted = ConfidenceCalibration(
+    return ConfidenceCalibration(
         names, tuple(mean), tuple(scale), tuple(coef), intercept, 0.0, fitted_on
     )
-    bound = review_bound(records, [fitted.probability(r.features) for r in records])
-    return dataclasses.replace(fitted, review_below=bound)
+
+
+def cross_fitted(records: list[NodeRecord], features, l2: float) -> np.ndarray:
+    """Each record's probability `(N,)` from a calibration fitted without its scenes
+    (`FOLDS` folds by scene index), so the bound is chosen as for scenes not seen."""
+    fold = np.array([r.index % FOLDS for r in records])
+    probability = np.zeros(len(records))
+    for k in np.unique(fold):
+        kept = [r for r, f in zip(records, fold, strict=True) if f != k]
+        calibration = _fitted(kept, features, l2, {})
+        for i in np.flatnonzero(fold == k):
+            probability[i] = calibration.probability(records[i].features)
+    return probability
 
 
 def flagged_after(records: list[NodeRecord], probability, bound: float) -> np.ndarray:
@@ -213,14 +239,13 @@ def flag_figures(records: list[NodeRecord], flagged: np.ndarray) -> tuple[float,
 
 
 def review_bound(records: list[NodeRecord], probability) -> float:
-    """The smallest bound (of a 0.01 grid) at which the wrong poses without a flag over the
+    """The smallest bound (of a 0.001 grid) at which the wrong poses without a flag over the
     realism suites' records are at most `GOAL_WRONG_UNFLAGGED` of their nodes (flagging
-    the fewest poses that meet it: with half the goal as a margin, 5.7% of the clean
-    training poses were flagged)."""
+    the fewest poses that meet it)."""
     realism = np.array([r.suite in REALISM_SUITES for r in records])
     kept = [r for r, real in zip(records, realism, strict=True) if real]
     p = np.asarray(probability)[realism]
-    for bound in np.round(np.arange(0.0, 1.001, 0.01), 2):
+    for bound in np.round(np.arange(0.0, 1.0005, 0.001), 3):
         _, wrong_unflagged = flag_figures(kept, flagged_after(kept, p, bound))
         if wrong_unflagged <= GOAL_WRONG_UNFLAGGED:
             return float(bound)
@@ -332,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
     }  # fmt: skip
     calibration = fit_calibration(train, fitted_on)
     args.calibration.write_text(json.dumps(calibration.to_dict(), indent=2) + "\n")
-    print(f"calibration: {args.calibration} (review below {calibration.review_below:.2f})")
+    print(f"calibration: {args.calibration} (review below {calibration.review_below:.3f})")
     write_calibration_report(calibration, train, held_out, args)
     print(f"report: {args.out / 'calibration.md'}")
     return 0

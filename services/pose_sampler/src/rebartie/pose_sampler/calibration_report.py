@@ -9,6 +9,7 @@ import numpy as np
 
 from rebartie.pose_sampler.calibration import (
     CLEAN_SUITES,
+    FOLDS,
     GOAL_CLEAN_FLAGGED,
     GOAL_WRONG_UNFLAGGED,
     REALISM_SUITES,
@@ -223,11 +224,11 @@ def write_calibration_report(
         "",
         "## Review flags",
         "",
-        f"`needs_review` is set when the confidence is below {calibration.review_below:.2f} "
+        f"`needs_review` is set when the confidence is below {calibration.review_below:.3f} "
         "(chosen on the training scenes alone: the smallest bound at which wrong poses "
         f"without the flag are at most {GOAL_WRONG_UNFLAGGED:.1%} of the realism suites' "
-        "training nodes; with half that as a margin, 5.7% of the clean training poses "
-        "were flagged), the gun "
+        f"training nodes, judged on out-of-fold probabilities ({FOLDS} folds by scene "
+        "index: a fit is surer of the poses it was fitted on), the gun "
         "collides or the node is partial (one arm hidden); its reasons are the low "
         "confidence and the review's own checks, which enter the confidence as a feature "
         "(`review_checks`) rather than flag on their own. "

@@ -48,8 +48,11 @@ SAMPLE_FEATURES = (
     "spacing_mm",  # median distance from a crop point to its nearest neighbour (resolution)
     *(f"flag_{name}" for name in PERCEPTION_FLAGS),
 )
+# features computed from those above (`derived_features`): logs of the crop's texture and
+# of the samples' spread, where a millimetre means more at 0.2 mm than at 3 mm
+DERIVED_FEATURES = ("roughness_log_mm", "spacing_log_mm", "spread_log_mm")
 # and the number of the review's own reasons; a calibration uses a subset of all these
-FEATURES = (*SAMPLE_FEATURES, "review_checks")
+FEATURES = (*SAMPLE_FEATURES, *DERIVED_FEATURES, "review_checks")
 
 
 class CalibrationError(ValueError):
@@ -274,5 +277,15 @@ def pose_features(evidence: SampleEvidence, checks: tuple[str, ...] = ()) -> dic
         "spacing_mm": 1000 * evidence.spacing_m,
     }
     features.update({f"flag_{f}": float(f in evidence.flags) for f in PERCEPTION_FLAGS})
+    features.update(derived_features(features))
     features["review_checks"] = float(len(checks))
     return features
+
+
+def derived_features(features: dict[str, float]) -> dict[str, float]:
+    """`DERIVED_FEATURES` from a pose's `SAMPLE_FEATURES` (log(1 + millimetres))."""
+    return {
+        "roughness_log_mm": math.log1p(features["roughness_mm"]),
+        "spacing_log_mm": math.log1p(features["spacing_mm"]),
+        "spread_log_mm": math.log1p(features["spread_mm"]),
+    }
