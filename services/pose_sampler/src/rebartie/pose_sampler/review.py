@@ -188,9 +188,9 @@ def held_to_frame(
 
     Applied to the chosen pose after its refinement: x and z each within their bounds can
     still add up to more, and a corrected pose's refinement may tilt z up to
-    `disagree_rad`; on the training scenes (0-9 of the calibration suites) perception's
-    frame was within 10 degrees of the truth for 10 of the 11 poses that ended over 10
-    degrees from it, which were themselves within 10 degrees for 2."""
+    `disagree_rad`; on the calibration's training scenes (0-9 of its 11 suites) perception's
+    frame was within 10 degrees of the truth for 12 of the 16 poses that ended over 10
+    degrees from it, which were themselves within 10 degrees for 4."""
     bounds = bounds or ReviewBounds()
     _, k = bisector_offset(pose, frame)
     nearest = quarter_turned(frame, k, pose[:3, 3])
