@@ -1,6 +1,7 @@
 """Bad files of the robot-cell and survey formats against the real stack: a truncated bag,
 a wrong topic, a bag without a point cloud, a LAS file with no points, a depth image
-without its intrinsics (and with the wrong ones), a scan index past an E57 file's end.
+without its intrinsics (and with the wrong ones), a scan index past an E57 file's end, an
+E57 scan with no cartesian or spherical fields.
 Each is sent to the real job API and must get a 4xx whose message names the problem;
 `make reliability` counts them. Files are written by rosbags, laspy, pye57 and Open3D."""
 
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+import uuid
 
 import httpx
 import laspy
@@ -15,6 +17,7 @@ import numpy as np
 import open3d as o3d
 import pye57
 import pytest
+from pye57 import libe57
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -66,6 +69,28 @@ def _one_scan_e57(folder, points: np.ndarray) -> bytes:
     return (folder / "site.e57").read_bytes()
 
 
+def _e57_without_coordinates(folder) -> bytes:
+    """A one-scan E57 file whose points hold intensity only, written by libE57Format's node
+    API (pye57's own writer always writes cartesian fields)."""
+    e57 = pye57.E57(str(folder / "intensity.e57"), mode="w")
+    imf = e57.image_file
+    prototype = libe57.StructureNode(imf)
+    prototype.set("intensity", libe57.FloatNode(imf, 0.0, libe57.E57_DOUBLE))
+    points = libe57.CompressedVectorNode(imf, prototype, libe57.VectorNode(imf, True))
+    scan = libe57.StructureNode(imf)
+    scan.set("guid", libe57.StringNode(imf, f"{{{uuid.uuid4()}}}"))
+    scan.set("points", points)
+    e57.data3d.append(scan)
+    intensity = np.linspace(0.0, 1.0, 10)
+    buffers = libe57.VectorSourceDestBuffer()
+    buffers.append(libe57.SourceDestBuffer(imf, "intensity", intensity, 10, True, True))
+    writer = points.writer(buffers)
+    writer.write(10)
+    writer.close()
+    e57.close()
+    return (folder / "intensity.e57").read_bytes()
+
+
 def bad_format_files(folder, points: np.ndarray) -> dict[str, tuple]:
     """case -> (file name, bytes, params, intrinsics file or None, what the refusal names)."""
     for name in ("good", "chat"):
@@ -95,6 +120,13 @@ def bad_format_files(folder, points: np.ndarray) -> dict[str, tuple]:
             {"scan": 2},
             None,
             "there is no scan 2",
+        ),
+        "E57 with no cartesian fields": (
+            "site.e57",
+            _e57_without_coordinates(folder),
+            None,
+            None,
+            "E57 scan 0 has no cartesian (cartesianX/Y/Z) or spherical",
         ),
     }
 

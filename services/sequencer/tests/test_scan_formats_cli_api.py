@@ -1,17 +1,21 @@
-"""Bags, LAS and depth images through `POST /jobs` (422 naming the problem for bad files),
-and `rebartie plan --out` with a hand-eye calibration, read back with the MCAP libraries."""
+"""Bags, LAS, E57 and depth images through `POST /jobs` (422 naming the problem for bad
+files), and `rebartie plan --out` with a hand-eye calibration, read back with the MCAP
+libraries."""
 
 from __future__ import annotations
 
 import io
 import json
+import uuid
 
 import laspy
 import numpy as np
+import pye57
 import pytest
 from fastapi.testclient import TestClient
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from pye57 import libe57
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -59,6 +63,28 @@ def _empty_las() -> bytes:
     return buffer.getvalue()
 
 
+def _e57_of_intensities_only(path) -> bytes:
+    """A one-scan E57 file at `path` whose points hold intensity and no coordinates, written
+    by libE57Format's node API (pye57's own writer always writes cartesian fields)."""
+    e57 = pye57.E57(str(path), mode="w")
+    imf = e57.image_file
+    prototype = libe57.StructureNode(imf)
+    prototype.set("intensity", libe57.FloatNode(imf, 0.0, libe57.E57_DOUBLE))
+    points = libe57.CompressedVectorNode(imf, prototype, libe57.VectorNode(imf, True))
+    scan = libe57.StructureNode(imf)
+    scan.set("guid", libe57.StringNode(imf, f"{{{uuid.uuid4()}}}"))
+    scan.set("points", points)
+    e57.data3d.append(scan)
+    intensity = np.linspace(0.0, 1.0, 10)
+    buffers = libe57.VectorSourceDestBuffer()
+    buffers.append(libe57.SourceDestBuffer(imf, "intensity", intensity, 10, True, True))
+    writer = points.writer(buffers)
+    writer.write(10)
+    writer.close()
+    e57.close()
+    return path.read_bytes()
+
+
 def _bad_uploads(tmp_path) -> list[tuple[str, bytes, str]]:
     text = TYPESTORE.types["std_msgs/msg/String"](data="no cloud here")
     good = _bag(tmp_path / "good", "/points", _cloud(np.ones((20, 3))))
@@ -66,15 +92,29 @@ def _bad_uploads(tmp_path) -> list[tuple[str, bytes, str]]:
         ("chat.mcap", _bag(tmp_path / "chat", "/chat", text), "no sensor_msgs/PointCloud2 topic"),
         ("cut.mcap", good[: len(good) // 3], "not a readable ROS bag"),
         ("empty.las", _empty_las(), "LAS file holds no points"),
+        (
+            "site.e57",
+            _e57_of_intensities_only(tmp_path / "site.e57"),
+            "E57 scan 0 has no cartesian",
+        ),
         ("depth.png", (tmp_path / "good" / "bag" / "metadata.yaml").read_bytes(), "intrinsics"),
     ]
 
 
-def test_bad_bags_las_and_depth_images_are_422_naming_the_problem(client, tmp_path):
+def test_bad_bags_las_e57_and_depth_images_are_422_naming_the_problem(client, tmp_path):
     for name, data, needle in _bad_uploads(tmp_path):
         response = client.post("/jobs", files={"scan": (name, data)})
         assert response.status_code == 422, name
         assert needle in response.json()["detail"] and name in response.json()["detail"]
+
+
+def test_plan_of_an_e57_without_coordinates_is_a_one_line_error(tmp_path, capsys):
+    path = tmp_path / "site.e57"
+    _e57_of_intensities_only(path)
+    assert main(["plan", str(path), "--samples", "4"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("rebartie plan: error: ") and "\n" not in error
+    assert f"{path}: E57 scan 0 has no cartesian" in error and error.endswith("holds intensity")
 
 
 def test_a_bag_upload_is_queued(client, tmp_path, scan_grid):

@@ -32,8 +32,8 @@ def read_e57(path: Path, scan: int, max_points: int) -> tuple[np.ndarray, np.nda
         fields = _fields(e57, scan)
         if not (set(_XYZ) <= fields or set(_SPHERICAL) <= fields):
             raise FormatError(
-                f"E57 scan {scan} has no cartesian (cartesianX/Y/Z) or spherical coordinate "
-                "fields; it holds "
+                f"E57 scan {scan} has no cartesian (cartesianX/Y/Z) or spherical "
+                "(sphericalRange/Azimuth/Elevation) coordinate fields; it holds "
                 f"{', '.join(sorted(fields)) or 'no fields'}"
             )
         check_count(int(e57.get_header(scan).point_count), max_points)
