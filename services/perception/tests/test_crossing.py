@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rebartie.perception import PerceptionParams
-from rebartie.perception.crossing import fit_crossing
+from rebartie.perception.crossing import bent_depth, fit_crossing
 from rebartie.perception.geometry import common_perpendicular, fit_circle
 from rebartie.perception.nodes import check_fit
 
@@ -110,3 +110,15 @@ def test_a_bar_end_on_a_bar_is_not_a_crossing(make_bar):
     center = np.array([0.0, 1.008, 0.0])
     fit = fit_crossing(np.vstack([through, ending]), center, 0.016, np.array([0, 1.0, 0]))
     assert check_fit(fit, center, 0.016, 0.0, PerceptionParams())[0] == "too few bar arms"
+
+
+def test_a_bar_bending_in_depth_is_read_at_the_crossing_and_a_straight_one_by_its_median():
+    rng = np.random.default_rng(3)
+    along = np.concatenate([rng.uniform(-0.06, -0.02, 150), rng.uniform(0.02, 0.06, 150)])
+    # a helix seen from inside its cage: the arms bend 20 mm toward the camera at 6 cm;
+    # the crossing bar hides the middle, where the surface lies deepest
+    bent = -(0.02 / 0.06**2) * along**2 + rng.normal(0, 0.002, along.size)
+    assert abs(bent_depth(along, bent)) < 0.002
+    assert np.median(bent) < -0.008  # what the arms' median would have said
+    straight = rng.normal(0, 0.004, along.size)  # noisy, straight: no bend stands out
+    assert bent_depth(along, straight) is None

@@ -277,7 +277,7 @@ def fit_crossing(
         guess + fits[0][0], fits[0][1], guess + fits[1][0], fits[1][1]
     )
     surfaces = [
-        front_surface(offsets[m] - f[0], f[1], normal, f[2])
+        front_surface(offsets[m] - f[0], f[1], normal, f[2], (center - guess - f[0]) @ f[1])
         for m, f in zip(near, fits, strict=True)
     ]
     axes = [(guess + f[0], f[1], f[2], front) for f, front in zip(fits, surfaces, strict=True)]
@@ -323,16 +323,22 @@ CENTRAL_STRIP = 0.35  # of the radius: where a bar's front surface is flat to 6%
 
 
 def front_surface(
-    offsets: np.ndarray, direction: np.ndarray, normal: np.ndarray, radius: float
+    offsets: np.ndarray,
+    direction: np.ndarray,
+    normal: np.ndarray,
+    radius: float,
+    at_m: float = 0.0,
 ) -> float:
     """Depth (m, along `normal`, negative: toward the camera) of a bar's front surface from
-    its axis, measured: the median depth of the points `(M, 3)` (relative to an axis point)
-    over the middle of its silhouette; minus `radius` with under 8 such points.
+    its axis at `at_m` along it, measured: the median depth of the points `(M, 3)`
+    (relative to an axis point) over the middle of its silhouette; minus `radius` with
+    under 8 such points. A bar that bends in depth is read off its bend at `at_m`.
 
     Depth noise (symmetric along the ray) leaves a median unbiased where a circle fit under
     noise as large as the bar, or on a silhouette widened by stereo fattening, is not.
     """
-    relative = offsets - np.outer(offsets @ direction, direction)
+    along = offsets @ direction
+    relative = offsets - np.outer(along, direction)
     depth_axis = normal - (normal @ direction) * direction
     depth_axis /= max(np.linalg.norm(depth_axis), 1e-12)
     lateral = relative @ cross3(depth_axis, direction)
@@ -341,7 +347,37 @@ def front_surface(
         return -radius
     # the strip's median point lies a quarter strip off the middle, that much less deep
     bulge = (1.0 - np.sqrt(1.0 - (CENTRAL_STRIP / 2) ** 2)) * radius
-    return (float(np.median(relative[central] @ depth_axis)) - bulge) * float(depth_axis @ normal)
+    depth = relative[central] @ depth_axis
+    surface = bent_depth(along[central] - at_m, depth)
+    if surface is None:
+        surface = float(np.median(depth))
+    return (surface - bulge) * float(depth_axis @ normal)
+
+
+BEND_SIGNIFICANCE = 4.0  # standard errors a depth bend must exceed to be read as one
+
+
+def bent_depth(along: np.ndarray, depth: np.ndarray) -> float | None:
+    """Depth (m) at along = 0 of a bar surface bending in depth (a helix, a cage's far
+    wall seen from inside, a bowed bar), from a quadratic in the along-axis coordinate
+    `(M,)`; None where no bend stands out of the noise (a straight bar: the median serves).
+
+    Over a window a few diameters long a cage's helix bends by millimetres toward or away
+    from the camera; where the crossing bar hides the middle, the arms' median then lies
+    off the surface at the crossing by most of that bend.
+    """
+    if len(along) < 12:
+        return None
+    design = np.column_stack([np.ones_like(along), along, along**2])
+    coefficients, _, rank, _ = np.linalg.lstsq(design, depth, rcond=None)
+    if rank < 3:
+        return None
+    residual = depth - design @ coefficients
+    variance = float(residual @ residual) / (len(along) - 3)
+    spread = np.linalg.inv(design.T @ design)
+    if abs(coefficients[2]) < BEND_SIGNIFICANCE * np.sqrt(variance * spread[2, 2]):
+        return None
+    return float(coefficients[0])
 
 
 def arm_reach(
