@@ -1,4 +1,5 @@
-"""The camera's sampling distance from the scan, and nodes far sparser than their range allows."""
+"""The camera's sampling distance from the scan, nodes far sparser than their range allows, and
+the side a node frame faces in the camera's own frame."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from rebartie.perception.crossing import BarFit, CrossingFit
+from rebartie.perception.frames import node_frame
 from rebartie.perception.nodes import CheckedNode, NodeCandidate, reject_thin_nodes
 from rebartie.perception.sampling import angular_pitch, sample_spacing
 
@@ -48,3 +50,14 @@ def test_a_speck_far_sparser_than_its_range_allows_is_rejected():
     checked = reject_thin_nodes([*real, speck], spacing)
     assert all(node.accepted for node in checked[:4])
     assert checked[4].reason == "far fewer points than its range gives"
+
+
+def test_in_the_cameras_frame_a_node_frame_faces_away_from_the_camera():
+    # a fit whose side was read wrong (its normal toward the camera at the origin)
+    node = _node(1.0, 200)
+    wrong_side = CrossingFit(node.center, -Y, node.fit.bars, 0.016, 1.0)
+    frame = np.eye(3)
+    assert node_frame(wrong_side, node.center, frame)[:3, 2] @ Y < 0  # the fit's side kept
+    tying = node_frame(wrong_side, node.center, frame, camera_frame=True)
+    assert tying[:3, 2] @ Y > 0.99
+    assert abs(np.linalg.det(tying[:3, :3]) - 1) < 1e-9

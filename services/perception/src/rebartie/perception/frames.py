@@ -42,18 +42,24 @@ def ordering_frame(
     return np.stack([np.cross(y, z), y, z], axis=1)
 
 
-def node_frame(fit: CrossingFit, center: np.ndarray, frame: np.ndarray) -> np.ndarray:
+def node_frame(
+    fit: CrossingFit, center: np.ndarray, frame: np.ndarray, camera_frame: bool = False
+) -> np.ndarray:
     """Tying frame `(4, 4)` of a node: origin `center`, z = normal to both bar directions,
     away from the camera, x = their bisector, y = z cross x.
 
     The bar directions take canonical signs first (the one nearer the frame's x toward +x,
     the other toward +z), as the ground-truth poses do; a quarter turn about z gives an
-    equivalent pose.
+    equivalent pose. z takes the fit's side (its normal); in the camera's own frame
+    (`camera_frame`: the camera at the origin) the node's own ray says the side for certain:
+    the gun comes from where the camera saw the node, never from behind the mesh.
     """
     first, second = (bar.direction for bar in fit.bars)
     # the plane of the two bars' own axes: on a cage or a bent mesh the points' plane tilts
     z = _unit(np.cross(first, second))
     z *= np.sign(z @ fit.normal) or 1.0
+    if camera_frame and z @ center < 0:
+        z = -z  # a scan-wide side read off noisy bars' bulge can be wrong at one node
     if abs(first @ frame[:, 0]) < abs(second @ frame[:, 0]):
         first, second = second, first
     horizontal = first * np.sign(first @ frame[:, 0] or 1.0)

@@ -362,8 +362,10 @@ def _result(
     intake: Intake,
 ) -> PerceptionResult:
     """Assemble the public result with its debug layers over the intake's points."""
+    camera_frame = viewpoint_away(scan.cloud) is not None
     detected = [
-        _detected(i, n, c, frame) for i, (n, c) in enumerate(zip(nodes, crops, strict=True))
+        _detected(i, n, c, frame, camera_frame)
+        for i, (n, c) in enumerate(zip(nodes, crops, strict=True))
     ]
     measured = _measured_diameter(nodes, detection.diameter)
     diagnosis = diagnose(intake, scan, detection, len(detected), measured)
@@ -541,13 +543,15 @@ def _ordered(
     return [nodes[i] for i in order], tolerance
 
 
-def _detected(index: int, node: CheckedNode, crop: np.ndarray, frame: np.ndarray) -> DetectedNode:
-    """The public form of an accepted node (accepted nodes always have a fit)."""
+def _detected(
+    index: int, node: CheckedNode, crop: np.ndarray, frame: np.ndarray, camera_frame: bool
+) -> DetectedNode:
+    """The public form of an accepted node (accepted nodes always have a fit); in the
+    camera's own frame (`camera_frame`) its tying frame faces away from the camera."""
     fit = node.fit
     radii = (fit.bars[0].radius, fit.bars[1].radius)
-    return DetectedNode(
-        index, node.center, node_frame(fit, node.center, frame), crop, node.flags, radii
-    )
+    tying = node_frame(fit, node.center, frame, camera_frame)
+    return DetectedNode(index, node.center, tying, crop, node.flags, radii)
 
 
 def _measured_diameter(nodes: list[CheckedNode], searched: float) -> float:
