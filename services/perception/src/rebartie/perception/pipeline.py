@@ -64,8 +64,10 @@ NOISIER = 1.5  # fits this much rougher than the scan's noise estimate: the esti
 class _Scan:
     """A scan on its voxel grids: the fine `grid` (centroids `(F, 3)`, each point's voxel),
     coarse centroids `(C, 3)` and each fine voxel's coarse voxel `(F,)`, the coarse voxels
-    on flat surfaces `(C,)`, cluster labels per fine voxel `(F,)`, and the clustered fine
-    voxels (`clustered` indices, `cloud` their centroids, `tree` over them)."""
+    on flat surfaces `(C,)`, cluster labels per fine voxel `(F,)`, the clustered fine
+    voxels (`clustered` indices, `cloud` their centroids, `tree` over them), and the
+    direction into the scene from the origin when the scan is a camera's own frame
+    (`camera_away`, `viewpoint_away`; None otherwise)."""
 
     grid: VoxelGrid
     coarse: np.ndarray
@@ -75,6 +77,7 @@ class _Scan:
     clustered: np.ndarray
     cloud: np.ndarray
     tree: cKDTree
+    camera_away: np.ndarray | None
 
     @property
     def fine(self) -> np.ndarray:
@@ -215,9 +218,8 @@ def _prepare(points: np.ndarray, params: PerceptionParams, timer: StageTimer) ->
     if len(clustered) < 10:
         return None
     cloud = grid.centroids[clustered]
-    return _Scan(
-        grid, coarse, coarse_of_fine, flat_coarse, fine_labels, clustered, cloud, cKDTree(cloud)
-    )
+    return _Scan(grid, coarse, coarse_of_fine, flat_coarse, fine_labels, clustered, cloud,
+                 cKDTree(cloud), viewpoint_away(cloud))  # fmt: skip
 
 
 def _detect(
@@ -237,10 +239,9 @@ def _detect(
     """
     with timer("scale"):
         diameter, noise, seen_away, estimated = _bar_scale(scan, params, rng)
-    camera_away = viewpoint_away(scan.cloud)
-    away = seen_away if seen_away is not None else camera_away
+    away = seen_away if seen_away is not None else scan.camera_away
     spacing = None  # known only for a scan in its camera's frame
-    if camera_away is not None:
+    if scan.camera_away is not None:
         pitch = angular_pitch(scan.cloud, scan.tree, params.voxel_size_m)
         spacing = sample_spacing(pitch, params.voxel_size_m)
     search = partial(_detect_at, scan, noise=noise, params=params, rng=rng, away=away,
@@ -362,7 +363,7 @@ def _result(
     intake: Intake,
 ) -> PerceptionResult:
     """Assemble the public result with its debug layers over the intake's points."""
-    camera_frame = viewpoint_away(scan.cloud) is not None
+    camera_frame = scan.camera_away is not None
     detected = [
         _detected(i, n, c, frame, camera_frame)
         for i, (n, c) in enumerate(zip(nodes, crops, strict=True))
