@@ -3,24 +3,14 @@
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import best_of  # beside this script
 
 from rebartie.shared.codec import decode, encode
 from rebartie.shared.scan_io import read_scan, write_scan
 from rebartie.shared.schemas import PerceptionRequest
-
-
-def best_of(n: int, run) -> float:
-    """Best wall time in seconds of `n` calls of `run()`."""
-    best = np.inf
-    for _ in range(n):
-        start = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def main() -> None:

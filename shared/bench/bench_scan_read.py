@@ -18,29 +18,19 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+from timing import best_of  # beside this script
 
 from rebartie.shared.scan_io import scan_to_bytes
 
 BEFORE_COMMIT = "2e1d511429efacb286bac86216e76ac792e5497a"  # the last hand-written readers
 SCAN_IO = "shared/src/rebartie/shared/scan_io"
 REPO = Path(__file__).resolve().parents[2]
-
-
-def best_of(n: int, run: Callable[[], object]) -> float:
-    """Best wall time in seconds of `n` calls of `run()`."""
-    best = np.inf
-    for _ in range(n):
-        start = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def before_package() -> ModuleType | None:
