@@ -34,7 +34,7 @@ class GunClearance:
         for i, pose in enumerate(poses):
             placed = se3.transform_points(pose, self.gun)
             distances, _ = scene.query(
-                placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M, workers=-1
+                placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M, workers=1
             )
             out[i] = distances[:, -1].min()
         return np.minimum(out, CLEARANCE_CAP_M)

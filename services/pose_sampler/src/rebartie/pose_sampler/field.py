@@ -24,6 +24,8 @@ from rebartie.pose_sampler.graph import (
     radius_edges,
 )
 
+EDGE_CHUNK = 4096  # edges per pass of a convolution: about 3 MB of messages
+
 
 def radial_embedding(lengths: torch.Tensor, radius: float, count: int) -> torch.Tensor:
     """Smooth compact radial basis `(E, count)` of edge lengths `(E,)`, zero beyond radius."""
@@ -84,16 +86,24 @@ class ChannelwiseProduct(torch.nn.Module):
         return cg
 
     def forward(self, x: torch.Tensor, sh: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """Products `(E, D)` of x `(E, irreps_in)`, sh `(E, (lmax+1)^2)`, w `(E, weight_numel)`."""
+        """Products `(E, D)` of x `(E, irreps_in)`, sh `(E, (lmax+1)^2)`, w `(E, weight_numel)`.
+
+        The product with each edge's couplings is a sum of 2l1+1 broadcast products, not a
+        batched matmul: `bmm` of E tiny (mul, 2l1+1) x (2l1+1, width) matrices took 60% of
+        a sampling batch on the CPU, the sums half of that.
+        """
         n = x.shape[0]
-        blocks = torch.split(x, [mul * (2 * l1 + 1) for mul, l1, _, _ in self.groups], -1)
-        group_weights = torch.split(weights, [mul * p for mul, _, p, _ in self.groups], -1)
-        out = []
+        out, x_start, w_start = [], 0, 0
         for i, (mul, l1, n_paths, width) in enumerate(self.groups):
+            block = x[:, x_start : x_start + mul * (2 * l1 + 1)].reshape(n, mul, 2 * l1 + 1)
             coupling = torch.einsum("en,mnk->emk", sh, getattr(self, f"cg_{i}"))
-            product = torch.bmm(blocks[i].reshape(n, mul, 2 * l1 + 1), coupling)
-            scale = group_weights[i].reshape(n, mul, n_paths)
-            out.append((product * (scale @ getattr(self, f"spread_{i}"))).reshape(n, mul * width))
+            product = block[:, :, 0, None] * coupling[:, None, 0, :]
+            for m in range(1, 2 * l1 + 1):
+                product.addcmul_(block[:, :, m, None], coupling[:, None, m, :])
+            scale = weights[:, w_start : w_start + mul * n_paths].reshape(n * mul, n_paths)
+            spread = (scale @ getattr(self, f"spread_{i}")).reshape(n, mul, width)
+            out.append((product * spread).reshape(n, mul * width))
+            x_start, w_start = x_start + mul * (2 * l1 + 1), w_start + mul * n_paths
         return torch.cat(out, -1)
 
     def arrange(self, sums: torch.Tensor) -> torch.Tensor:
@@ -146,18 +156,30 @@ class Convolution(torch.nn.Module):
         n_targets: int,
         context: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Gated features `(n_targets, irreps_out)` from sources `(N_src, irreps_in)`."""
-        lengths = edges.lengths
-        radial = radial_embedding(lengths, self.radius, self.radial_basis)
+        """Gated features `(n_targets, irreps_out)` from sources `(N_src, irreps_in)`.
+
+        `context (E, C)` is per edge. Messages are summed `EDGE_CHUNK` edges at a time: a
+        chunk's intermediates stay in the CPU's cache, where all edges' at once (a few
+        hundred MB for a batch of crops) made the products 3x slower; same sums.
+        """
+        summed = source_features.new_zeros(n_targets, self.product.irreps_out.dim)
+        for start in range(0, len(edges.source), EDGE_CHUNK):
+            chunk = edges.between(start, start + EDGE_CHUNK)
+            part = None if context is None else context[start : start + EDGE_CHUNK]
+            summed.index_add_(0, chunk.target, self.messages(source_features, chunk, part))
+        return self.gate(self.linear(self.product.arrange(summed) * self.norm))
+
+    def messages(
+        self, source_features: torch.Tensor, edges: Edges, context: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Messages `(E, D)`: TP(f_src, Y(dst - src); w(|dst - src|, context)) per edge."""
+        radial = radial_embedding(edges.lengths, self.radius, self.radial_basis)
         if context is not None:
             radial = torch.cat([radial, context], -1)
         sh = o3.spherical_harmonics(
             self.irreps_sh, edges.vectors, normalize=True, normalization="component"
         )
-        messages = self.product(source_features[edges.source], sh, self.radial(radial))
-        summed = messages.new_zeros(n_targets, messages.shape[-1])
-        summed.index_add_(0, edges.target, messages)
-        return self.gate(self.linear(self.product.arrange(summed) * self.norm))
+        return self.product(source_features[edges.source], sh, self.radial(radial))
 
 
 @dataclass

@@ -38,6 +38,10 @@ class Edges:
         """Edge lengths `(E,)`."""
         return self.vectors.norm(dim=-1)
 
+    def between(self, start: int, stop: int) -> Edges:
+        """The edges `start:stop` of this list (views, no copy)."""
+        return Edges(self.source[start:stop], self.target[start:stop], self.vectors[start:stop])
+
 
 def pad_clouds(clouds: list[np.ndarray], dtype: torch.dtype, device: torch.device) -> PointBatch:
     """Pad clouds `[(N_i, 3)]` into one `PointBatch` (padding sits far away and is masked)."""

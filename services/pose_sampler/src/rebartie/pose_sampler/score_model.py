@@ -44,6 +44,46 @@ class TimeEmbedding(torch.nn.Module):
         return self.mlp(torch.cat([torch.sin(phase), torch.cos(phase)], -1))
 
 
+class FeatureRotation(torch.nn.Module):
+    """Features of `irreps` turned by rotations: D(R) f, D as e3nn's `D_from_matrix` builds it.
+
+    The same Euler angles and matrix exponentials, but the generators are built once and
+    each degree's D once per call, not once per copy: e3nn's call took 4 ms for the
+    pre-detection's 4 rotations, a fifth of its Langevin step; this takes half that.
+    """
+
+    def __init__(self, irreps: o3.Irreps) -> None:
+        super().__init__()
+        self.irreps = o3.Irreps(irreps)
+        for degree in sorted({ir.l for _, ir in self.irreps if ir.l > 0}):
+            generators = o3.so3_generators(degree).to(torch.get_default_dtype())
+            self.register_buffer(f"generators_{degree}", generators, persistent=False)
+
+    def wigner(self, degree: int, angles: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """D `(N, 2l+1, 2l+1)` of `degree` l at Euler angles `(N,)` each (alpha, beta, gamma)."""
+        x = getattr(self, f"generators_{degree}")
+        alpha, beta, gamma = (a[:, None, None] % (2 * math.pi) for a in angles)
+        first, second = torch.matrix_exp(alpha * x[1]), torch.matrix_exp(beta * x[0])
+        return first @ second @ torch.matrix_exp(gamma * x[1])
+
+    def forward(self, rotations: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Turned features `(N, Q, D)` of features `(Q, D)` by proper rotations `(N, 3, 3)`."""
+        angles = o3.matrix_to_angles(rotations)
+        n, q = len(rotations), len(features)
+        wigner, out, start = {}, [], 0
+        for mul, ir in self.irreps:
+            block = features[:, start : start + mul * ir.dim]
+            start += mul * ir.dim
+            if ir.l == 0:
+                out.append(block.expand(n, q, mul))
+                continue
+            if ir.l not in wigner:
+                wigner[ir.l] = self.wigner(ir.l, angles)
+            turned = torch.einsum("nij,quj->nqui", wigner[ir.l], block.reshape(q, mul, ir.dim))
+            out.append(turned.reshape(n, q, mul * ir.dim))
+        return torch.cat(out, -1)
+
+
 class ScoreModel(torch.nn.Module):
     """Time-normalised body-frame scores `(B, P, 6)` of poses `(B, P, 4, 4)` in a batch of clouds.
 
@@ -58,6 +98,7 @@ class ScoreModel(torch.nn.Module):
         self.register_buffer("keypoints", torch.tensor(config.keypoints_m) / unit)
         self.irreps_key = o3.Irreps(config.irreps_key)
         self.key_features = torch.nn.Parameter(self.irreps_key.randn(len(self.keypoints), -1))
+        self.turn_keys = FeatureRotation(self.irreps_key)
         self.key_weights = torch.nn.Parameter(torch.zeros(len(self.keypoints)))
         self.head = o3.FullyConnectedTensorProduct(self.field.irreps_out, self.irreps_key, "2x1e")
         self.lever_scale = schedule.angular_scale / (schedule.linear_scale_m / unit)
@@ -77,8 +118,8 @@ class ScoreModel(torch.nn.Module):
         time = self.time(t)
         context = time[:, :, None, :].expand(-1, -1, n_keys, -1).reshape(-1, time.shape[-1])
         values = self.field(scene, queries.reshape(n_batch, n_poses * n_keys, 3), context)
-        wigner = self.irreps_key.D_from_matrix(rotation.reshape(-1, 3, 3))
-        keys = torch.einsum("nij,qj->nqi", wigner, self.key_features).reshape(-1, wigner.shape[-1])
+        keys = self.turn_keys(rotation.reshape(-1, 3, 3), self.key_features)
+        keys = keys.reshape(-1, self.irreps_key.dim)
         pulls = self.head(values, keys).reshape(n_batch, n_poses, n_keys, 2, 3)
         body = torch.einsum("bpji,bpqkj->bpqki", rotation, pulls)  # R^T per vector
         linear, spin = body[..., 0, :], body[..., 1, :]
