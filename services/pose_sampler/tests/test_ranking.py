@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from rebartie.pose_sampler.clearance import GunClearance
+from rebartie.pose_sampler.clearance import CLEARANCE_CAP_M, ROBUST_RANK, GunClearance
 from rebartie.pose_sampler.ranking import agreeing_fraction, agreement_scores, symmetric_angles
 from rebartie.shared import se3
 from rebartie.shared.scene import LABEL_REBAR, generate_scene
@@ -51,6 +51,22 @@ def test_the_true_pose_clears_its_node_and_a_turned_one_collides(node_scene):
     assert clearance.collides(clearance.clearance_m(tree, turned[None]))[0]
     shifted = pose @ se3.make_transform(np.eye(3), np.array([0.0, 0.05, 0.0]))
     assert clearance.collides(clearance.clearance_m(tree, shifted[None]))[0]
+
+
+def test_clearance_is_one_search_out_to_the_cap(node_scene):
+    points, pose = node_scene
+    clearance, tree = GunClearance(), cKDTree(points)
+    # backed off along the approach: 12 mm of air, then 24 and 44 mm (past the first
+    # search), then beyond the cap
+    offsets = [0.0, 0.11, 0.13, 0.4]
+    poses = np.stack([pose @ se3.make_transform(np.eye(3), np.array([0, 0, -d])) for d in offsets])
+    expected = []
+    for placed in (se3.transform_points(p, clearance.gun) for p in poses):
+        distances, _ = tree.query(placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M)
+        expected.append(min(distances[:, -1].min(), CLEARANCE_CAP_M))
+    found = clearance.clearance_m(tree, poses)
+    np.testing.assert_array_equal(found, expected)
+    assert 0.02 < found[1] < found[2] < CLEARANCE_CAP_M == found[3]
 
 
 def test_poses_facing_the_sensor_are_half_turned_about_x():

@@ -11,6 +11,7 @@ from rebartie.shared.gun import gun_points
 GUN_SPACING_M = 0.002
 ROBUST_RANK = 3  # a gun point needs 3 scene points this close: stray returns do not collide
 CLEARANCE_CAP_M = 0.05  # farther clearances are reported as this
+NEAR_M = 0.02  # the first, cheaper search for the clearance goes this far
 
 
 class GunClearance:
@@ -30,14 +31,23 @@ class GunClearance:
         """Robust clearance (m) `(K,)` of a scene (k-d tree of its points) at poses `(K, 4, 4)`."""
         if scene.n < ROBUST_RANK:
             return np.full(len(poses), CLEARANCE_CAP_M)
-        out = np.empty(len(poses))
-        for i, pose in enumerate(poses):
-            placed = se3.transform_points(pose, self.gun)
-            distances, _ = scene.query(
-                placed, k=ROBUST_RANK, distance_upper_bound=CLEARANCE_CAP_M, workers=1
-            )
-            out[i] = distances[:, -1].min()
+        out = np.array(
+            [self._robust_distance(scene, se3.transform_points(p, self.gun)) for p in poses]
+        )
         return np.minimum(out, CLEARANCE_CAP_M)
+
+    @staticmethod
+    def _robust_distance(scene: cKDTree, placed: np.ndarray) -> float:
+        """The smallest distance (m) from `placed (G, 3)` to a `ROBUST_RANK`-th nearest scene
+        point, inf beyond the cap. A first search within `NEAR_M` finds it for a correct pose
+        (10-15 mm) at a fifth of the cost; only when none is that near does the search go
+        out to the cap. Exact: a distance found within the bound is the smallest."""
+        for bound in (NEAR_M, CLEARANCE_CAP_M):
+            distances, _ = scene.query(placed, k=ROBUST_RANK, distance_upper_bound=bound)
+            smallest = float(distances[:, -1].min())
+            if np.isfinite(smallest):
+                break
+        return smallest
 
     def collides(self, clearance_m: np.ndarray) -> np.ndarray:
         """Whether each clearance `(K,)` is too small: the gun would cut through points."""
