@@ -1,8 +1,9 @@
 """The field's fast kernels against the plain formulas they replace (float64, seeded).
 
 The channel-wise product sums broadcast products instead of a batched matmul, a
-convolution sums its messages in chunks of edges, and the keypoint features turn by
-Wigner-D matrices built once per degree: each must give what the plain formula gives.
+convolution sums its messages in chunks of edges, an e3nn Linear runs as one matrix for
+inference, and the keypoint features turn by Wigner-D matrices built once per degree:
+each must give what the plain formula gives.
 """
 
 import pytest
@@ -10,7 +11,7 @@ import torch
 from e3nn import o3
 
 from rebartie.pose_sampler import field
-from rebartie.pose_sampler.field import ChannelwiseProduct, Convolution
+from rebartie.pose_sampler.field import ChannelwiseProduct, Convolution, LinearMatrix
 from rebartie.pose_sampler.graph import Edges
 from rebartie.pose_sampler.score_model import FeatureRotation
 
@@ -65,3 +66,16 @@ def test_feature_rotation_is_e3nns_wigner_d(float64, irreps):
     expected = torch.einsum("nij,qj->nqi", irreps.D_from_matrix(rotations), features)
     turned = FeatureRotation(irreps)(rotations, features)
     torch.testing.assert_close(turned, expected, rtol=0, atol=TOLERANCE)
+
+
+def test_linear_matrix_is_the_linear_and_follows_its_weights(float64):
+    torch.manual_seed(7)
+    irreps_in, irreps_out = o3.Irreps("3x0e+2x1e+3x2e+1x1e"), o3.Irreps("4x0e+2x1e+1x2e")
+    linear, folded = o3.Linear(irreps_in, irreps_out), LinearMatrix()
+    x, rows = irreps_in.randn(6, -1), torch.randperm(irreps_in.dim)
+    expected = linear(x.index_select(-1, rows) * 0.5)
+    with torch.no_grad():
+        torch.testing.assert_close(folded(linear, x, rows, 0.5), expected, rtol=0, atol=TOLERANCE)
+        linear.weight.mul_(2.0)  # an optimizer step or a load changes the weights in place
+        moved = folded(linear, x, rows, 0.5)
+    torch.testing.assert_close(moved, 2.0 * expected.detach(), rtol=0, atol=TOLERANCE)

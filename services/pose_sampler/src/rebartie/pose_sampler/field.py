@@ -33,6 +33,47 @@ def radial_embedding(lengths: torch.Tensor, radius: float, count: int) -> torch.
     return basis * count**0.5
 
 
+def linear_matrix(
+    linear: o3.Linear, rows: torch.Tensor | None = None, scale: float = 1.0
+) -> torch.Tensor:
+    """`linear` as one matrix M `(D_in, D_out)`: x @ M is linear(x[:, rows] * scale) for x
+    `(N, D_in)`, summed in another order (float rounding). Probed on the unit vectors."""
+    weight = linear.weight
+    probe = torch.eye(linear.irreps_in.dim, dtype=weight.dtype, device=weight.device)
+    matrix = linear(probe * scale)  # row j: the image of the j-th input the linear sees
+    return matrix if rows is None else torch.empty_like(matrix).index_copy_(0, rows, matrix)
+
+
+class LinearMatrix:
+    """The matrix of an e3nn `Linear` for inference, built again when its weights change
+    (in place, by an optimizer step or a load, or moved to another device or dtype).
+
+    e3nn's Linear runs one small product per pair of irreps blocks: a convolution's 15
+    path blocks took 0.8 ms for the 44 queries of a pre-detection step, one matmul a
+    twentieth of that. With gradients on (training), the Linear itself runs.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._matrix: torch.Tensor | None = None
+
+    def __call__(
+        self,
+        linear: o3.Linear,
+        x: torch.Tensor,
+        rows: torch.Tensor | None = None,
+        scale: float = 1.0,
+    ) -> torch.Tensor:
+        """linear(x[:, rows] * scale) `(N, D_out)` of x `(N, D_in)`."""  # fmt: skip
+        if torch.is_grad_enabled():
+            return linear((x if rows is None else x.index_select(-1, rows)) * scale)
+        weight = linear.weight
+        key = (weight.data_ptr(), weight._version, weight.dtype, weight.device)
+        if key != self._key:
+            self._matrix, self._key = linear_matrix(linear, rows, scale), key
+        return x @ self._matrix
+
+
 class ChannelwiseProduct(torch.nn.Module):
     """Channel-wise tensor product of features with spherical harmonics, per-edge weights.
 
@@ -151,6 +192,7 @@ class Convolution(torch.nn.Module):
             torch.nn.Linear(radial_hidden, self.product.weight_numel),
         )
         self.radius, self.radial_basis, self.norm = radius, radial_basis, neighbors**-0.5
+        self.mixing = LinearMatrix()  # linear(arrange(sums) * norm), folded for inference
 
     def forward(
         self,
@@ -170,7 +212,7 @@ class Convolution(torch.nn.Module):
             chunk = edges.between(start, start + EDGE_CHUNK)
             part = None if context is None else context[start : start + EDGE_CHUNK]
             summed.index_add_(0, chunk.target, self.messages(source_features, chunk, part))
-        return self.gate(self.linear(self.product.arrange(summed) * self.norm))
+        return self.gate(self.mixing(self.linear, summed, self.product.layout, self.norm))
 
     def messages(
         self, source_features: torch.Tensor, edges: Edges, context: torch.Tensor | None
@@ -232,6 +274,7 @@ class DescriptorField(torch.nn.Module):
             neighbors=config.coarse_neighbors, context_dim=context_dim, **common,
         )  # fmt: skip
         self.mix = o3.Linear(hidden + hidden, hidden)
+        self.mixing = LinearMatrix()
         self.coarse_points = config.coarse_points
         self.irreps_out = hidden
 
@@ -264,4 +307,4 @@ class DescriptorField(torch.nn.Module):
         coarse = self.coarse_query(
             scene.coarse_features, coarse_edges, n_queries, context[coarse_edges.target]
         )
-        return self.mix(torch.cat([fine, coarse], -1))
+        return self.mixing(self.mix, torch.cat([fine, coarse], -1))
