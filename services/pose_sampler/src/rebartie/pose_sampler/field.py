@@ -183,6 +183,8 @@ class Convolution(torch.nn.Module):
     ) -> None:
         super().__init__()
         self.irreps_sh = o3.Irreps.spherical_harmonics(sh_lmax, p=1)
+        # built once: e3nn's functional form builds this module at every call (0.2 ms)
+        self.harmonics = o3.SphericalHarmonics(self.irreps_sh, True, "component")
         self.product = ChannelwiseProduct(irreps_in, sh_lmax)
         self.gate = gate_for(o3.Irreps(irreps_out))
         self.linear = o3.Linear(self.product.irreps_out, self.gate.irreps_in)
@@ -221,9 +223,7 @@ class Convolution(torch.nn.Module):
         radial = radial_embedding(edges.lengths, self.radius, self.radial_basis)
         if context is not None:
             radial = torch.cat([radial, context], -1)
-        sh = o3.spherical_harmonics(
-            self.irreps_sh, edges.vectors, normalize=True, normalization="component"
-        )
+        sh = self.harmonics(edges.vectors)
         return self.product(source_features[edges.source], sh, self.radial(radial))
 
 

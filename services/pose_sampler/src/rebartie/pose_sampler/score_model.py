@@ -44,42 +44,55 @@ class TimeEmbedding(torch.nn.Module):
         return self.mlp(torch.cat([torch.sin(phase), torch.cos(phase)], -1))
 
 
-class FeatureRotation(torch.nn.Module):
-    """Features of `irreps` turned by rotations: D(R) f, D as e3nn's `D_from_matrix` builds it.
+def spiral_directions(count: int) -> torch.Tensor:
+    """`count` unit vectors `(count, 3)` float64 spread over the sphere (a Fibonacci spiral)."""
+    index = torch.arange(count, dtype=torch.float64)
+    z = 1 - (2 * index + 1) / count
+    azimuth = index * math.pi * (3 - math.sqrt(5))
+    ring = torch.sqrt(1 - z * z)
+    return torch.stack([ring * torch.cos(azimuth), ring * torch.sin(azimuth), z], -1)
 
-    The same Euler angles and matrix exponentials, but the generators are built once and
-    each degree's D once per call, not once per copy: e3nn's call took 4 ms for the
-    pre-detection's 4 rotations, a fifth of its Langevin step; this takes half that.
+
+class FeatureRotation(torch.nn.Module):
+    """Features of `irreps` turned by rotations: D(R) f, D in e3nn's convention.
+
+    e3nn's harmonics turn with D: Y(R x) = D(R) Y(x). For 2(2l+1) fixed directions X,
+    D(R) = Y(R X) Y(X)^+ (least squares, condition number under 5), and Y(X)^+ is folded
+    into the features, so a call is one evaluation of harmonics and one product per
+    degree. e3nn's `D_from_matrix` (Euler angles, three matrix exponentials per degree
+    and copy) took 4 ms for the pre-detection's 4 rotations, a fifth of its step.
     """
 
     def __init__(self, irreps: o3.Irreps) -> None:
         super().__init__()
         self.irreps = o3.Irreps(irreps)
+        dtype = torch.get_default_dtype()
+        self.harmonics = torch.nn.ModuleDict()  # e3nn builds one at every functional call
         for degree in sorted({ir.l for _, ir in self.irreps if ir.l > 0}):
-            generators = o3.so3_generators(degree).to(torch.get_default_dtype())
-            self.register_buffer(f"generators_{degree}", generators, persistent=False)
-
-    def wigner(self, degree: int, angles: tuple[torch.Tensor, ...]) -> torch.Tensor:
-        """D `(N, 2l+1, 2l+1)` of `degree` l at Euler angles `(N,)` each (alpha, beta, gamma)."""
-        x = getattr(self, f"generators_{degree}")
-        alpha, beta, gamma = (a[:, None, None] % (2 * math.pi) for a in angles)
-        first, second = torch.matrix_exp(alpha * x[1]), torch.matrix_exp(beta * x[0])
-        return first @ second @ torch.matrix_exp(gamma * x[1])
+            self.harmonics[str(degree)] = o3.SphericalHarmonics(degree, False, "component")
+            directions = spiral_directions(2 * (2 * degree + 1))
+            harmonics = self.harmonics[str(degree)](directions)  # (P, 2l+1)
+            self.register_buffer(f"directions_{degree}", directions.to(dtype), persistent=False)
+            self.register_buffer(
+                f"unmix_{degree}", torch.linalg.pinv(harmonics.T).to(dtype), persistent=False
+            )  # (P, 2l+1): Y(X)^+
 
     def forward(self, rotations: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """Turned features `(N, Q, D)` of features `(Q, D)` by proper rotations `(N, 3, 3)`."""
-        angles = o3.matrix_to_angles(rotations)
         n, q = len(rotations), len(features)
-        wigner, out, start = {}, [], 0
+        moved, out, start = {}, [], 0
         for mul, ir in self.irreps:
-            block = features[:, start : start + mul * ir.dim]
+            block = features[:, start : start + mul * ir.dim].reshape(q, mul, ir.dim)
             start += mul * ir.dim
             if ir.l == 0:
-                out.append(block.expand(n, q, mul))
+                out.append(block.reshape(1, q, mul).expand(n, q, mul))
                 continue
-            if ir.l not in wigner:
-                wigner[ir.l] = self.wigner(ir.l, angles)
-            turned = torch.einsum("nij,quj->nqui", wigner[ir.l], block.reshape(q, mul, ir.dim))
+            if ir.l not in moved:  # Y(R X) `(N, P, 2l+1)`
+                directions = getattr(self, f"directions_{ir.l}")
+                turned = torch.einsum("nij,pj->npi", rotations, directions)
+                moved[ir.l] = self.harmonics[str(ir.l)](turned)
+            unmixed = block @ getattr(self, f"unmix_{ir.l}").T  # (Q, mul, P)
+            turned = torch.einsum("npi,qup->nqui", moved[ir.l], unmixed)
             out.append(turned.reshape(n, q, mul * ir.dim))
         return torch.cat(out, -1)
 
