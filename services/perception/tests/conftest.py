@@ -143,3 +143,9 @@ def make_plane():
 def make_bar():
     """The `bar_surface` factory."""
     return bar_surface
+
+
+@pytest.fixture
+def hide_by_bars():
+    """The `hidden_by_bars` mask function."""
+    return hidden_by_bars

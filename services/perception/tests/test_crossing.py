@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import inspect
+import re
+
 import numpy as np
 import pytest
 
 from rebartie.perception import PerceptionParams
 from rebartie.perception.crossing import bent_depth, fit_crossing
 from rebartie.perception.geometry import common_perpendicular, fit_circle
-from rebartie.perception.nodes import check_fit
+from rebartie.perception.nodes import CHECK_ORDER, check_fit
 
 
 def test_fit_circle_recovers_a_noisy_half_circle():
@@ -122,3 +125,11 @@ def test_a_bar_bending_in_depth_is_read_at_the_crossing_and_a_straight_one_by_it
     assert np.median(bent) < -0.008  # what the arms' median would have said
     straight = rng.normal(0, 0.004, along.size)  # noisy, straight: no bend stands out
     assert bent_depth(along, straight) is None
+
+
+def test_every_verdict_of_the_crossing_check_has_its_place_in_the_check_order():
+    # the fit across the view replaces the crop's own fit where it gets further through
+    # check_fit: a verdict missing from CHECK_ORDER would rank below every other
+    verdicts = re.findall(r'return "([^"]*)", \(\)', inspect.getsource(check_fit))
+    assert verdicts == list(CHECK_ORDER[: len(verdicts)])
+    assert CHECK_ORDER[-1] == ""

@@ -8,6 +8,7 @@ import pytest
 from rebartie.perception import perceive
 from rebartie.shared.metrics import match_nodes
 from rebartie.shared.scene import generate_scene
+from rebartie.shared.scene.demo_scenarios import scenario_scene
 from rebartie.shared.scene.spec import SceneSpec
 from rebartie.shared.scene.suites import suite_specs
 
@@ -140,3 +141,29 @@ def test_far_side_cage_corners_under_time_of_flight_noise_are_placed_where_the_b
     assert len(far_corners) >= 2 and match.recall >= 0.6
     assert np.median(match.distance_m) < 0.006
     assert all("corner" in result.nodes[k].flags for k in match.detected_index)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "index", "partial"), [("tilted", 18, False), ("tilted", 43, True)]
+)
+def test_a_node_beside_a_formwork_lip_is_found(scenario, index, partial):
+    # scene 18: the lip tilted the crop's plane by 23 degrees and the bars' sections
+    # smeared (the bars are fitted again across the view); scene 43: it also hides one
+    # arm of a bar (the node is partial). Demonstration-scenario scenes 10-49 are neither
+    # demonstrations (0-9) nor held out (100 on).
+    demo = scenario_scene(scenario, index)
+    result = perceive(demo.scene.points, up=demo.scene.up)
+    center = demo.scene.nodes[0].center
+    near = [n for n in result.nodes if np.linalg.norm(n.center - center) < 0.005]
+    assert len(near) == 1
+    assert ("partial" in near[0].flags) == partial
+
+
+def test_a_thin_speck_does_not_outrank_the_node_its_size_search_ties_with():
+    # obstacle scene 13 (bars 28 and 20 mm, a post beside): the 12 mm and 20 mm searches
+    # each accept one node; the 12 mm one is a speck of a few dozen points, the 20 mm one
+    # the real node with hundreds
+    demo = scenario_scene("obstacle", 13)
+    result = perceive(demo.scene.points, up=demo.scene.up)
+    assert len(result.nodes) == 1
+    assert np.linalg.norm(result.nodes[0].center - demo.scene.nodes[0].center) < 0.005

@@ -173,6 +173,7 @@ def _as_corner(fit, reason, flags, local, candidate, away, noise_m, diameter_m, 
     fitted again in the plane across the view (`away`).
     """
     corner = fit_corner(local, fit, diameter_m, noise_m, params.min_bar_points)
+    across = None
     if corner is None and reason and away is not None:
         across = fit_crossing(
             local, candidate.mean, diameter_m, away, params.min_bar_points, noise_m, away
@@ -180,11 +181,39 @@ def _as_corner(fit, reason, flags, local, candidate, away, noise_m, diameter_m, 
         if across is not None:
             corner = fit_corner(local, across, diameter_m, noise_m, params.min_bar_points)
     if corner is None:
-        return fit, reason, flags
+        return _across_or(fit, reason, flags, across, candidate, diameter_m, noise_m, params)
     corner_reason, corner_flags = check_fit(corner, candidate.mean, diameter_m, noise_m, params)
     if corner_reason:
         return fit, reason, flags
     return corner, "", (*corner_flags, "corner")
+
+
+def _across_or(fit, reason, flags, across, candidate, diameter_m, noise_m, params):
+    """The bars fitted in the plane across the view where they pass more of the checks
+    (all of them: a crossing), else the fit, verdict and flags as they were.
+
+    The bars' plane is the crop's own (its points' least spread) unless clutter beside the
+    node tilts it: a formwork lip standing out of the mesh a few centimetres from a bar
+    turned it by over 20 degrees, and a bar's section taken across a tilted axis smears
+    into a band no circle fits. The view across the mesh is then the better plane.
+    """
+    if across is None:
+        return fit, reason, flags
+    across_reason, across_flags = check_fit(across, candidate.mean, diameter_m, noise_m, params)
+    if _check_rank(across_reason) > _check_rank(reason):  # it got further through the checks
+        return across, across_reason, across_flags
+    return fit, reason, flags
+
+
+# check_fit's verdicts in the order it gives them (keep in step with it)
+CHECK_ORDER = ("no two bars", "bar size", "not round bars", "bars nearly parallel",
+               "too few bar arms", "a surface, not free bars", "not two bars alone",
+               "bars do not touch", "center far from the filter points", "")  # fmt: skip
+
+
+def _check_rank(reason: str) -> int:
+    """How far through `check_fit` a verdict got (its reason's place in CHECK_ORDER)."""
+    return CHECK_ORDER.index(reason) if reason in CHECK_ORDER else -1
 
 
 ROUGHNESS_FACTOR = 4.0  # a node's bars this much rougher than the mesh's smoothest are not bars

@@ -37,6 +37,7 @@ from rebartie.perception.nodes import (
     reject_sparse_nodes,
     reject_thin_nodes,
 )
+from rebartie.perception.occlusion import HiddenArms, RayIndex, accept_hidden_arms
 from rebartie.perception.ordering import (
     estimate_spacing,
     layer_tolerance,
@@ -240,19 +241,21 @@ def _detect(
     with timer("scale"):
         diameter, noise, seen_away, estimated = _bar_scale(scan, params, rng)
     away = seen_away if seen_away is not None else scan.camera_away
-    spacing = None  # known only for a scan in its camera's frame
+    spacing, hidden = None, None  # known only for a scan in its camera's frame
     if scan.camera_away is not None:
         pitch = angular_pitch(scan.cloud, scan.tree, params.voxel_size_m)
         spacing = sample_spacing(pitch, params.voxel_size_m)
+        surfaces = scan.fine[scan.flat_coarse[scan.coarse_of_fine]]  # lips, walls, boxes
+        hidden = HiddenArms(RayIndex(surfaces), pitch, params.voxel_size_m)
     search = partial(_detect_at, scan, noise=noise, params=params, rng=rng, away=away,
-                     spacing=spacing, timer=timer)  # fmt: skip
+                     spacing=spacing, timer=timer, hidden=hidden)  # fmt: skip
     runs = [search(diameter)]
     if params.bar_diameter_m is not None:
         return runs[0]
     fitted = _node_diameter(runs[0].checked)
     if fitted is not None and abs(fitted - diameter) > 0.25 * fitted:
         runs.append(search(fitted))
-    leader = max(runs, key=_accepted)
+    leader = max(runs, key=_strength)
     trusted = fitted is not None and estimated  # the scan's own size found nodes
     if trusted and not _poorly_accepted(runs[0]):
         return leader
@@ -262,7 +265,7 @@ def _detect(
         if all(abs(size - run.diameter) > 0.25 * size for run in runs)
     ]
     if not trusted:  # no node, or a default size that may have found a few by luck
-        return max([leader, *ladder], key=_accepted)
+        return max([leader, *ladder], key=_strength)
     # most fitted candidates failed (noise and edge fattening widen far thin bars): a stock
     # size replaces the estimate's run only with clearly more nodes seen cleanly (noisy
     # surfaces give many flagged fits at a wrong size)
@@ -282,6 +285,14 @@ def _clean(run: _Detection) -> int:
 def _accepted(run: _Detection) -> int:
     """How many of a run's checked nodes were accepted."""
     return sum(c.accepted for c in run.checked)
+
+
+def _strength(run: _Detection) -> tuple[int, int, int]:
+    """How strongly a run's nodes stand, to rank runs: accepted nodes, then clean ones,
+    then the points on their bars (a one-node scene's runs often tie on the counts: a
+    speck of a few dozen points fitted at a thin size beside the real node's hundreds)."""
+    support = sum(min(bar.count for bar in c.fit.bars) for c in run.checked if c.accepted)
+    return _accepted(run), _clean(run), support
 
 
 POOR_ACCEPTANCE = 0.5  # of the fitted candidates: fewer accepted, the size is doubtful
@@ -322,9 +333,11 @@ def _detect_at(
     away: np.ndarray | None,
     spacing: Callable[[float], float] | None,
     timer: StageTimer,
+    hidden: HiddenArms | None = None,
 ) -> _Detection:
     """Orthogonal filter, node candidates and bar fits at one bar diameter (metres);
-    `spacing` the camera's sampling distance at a range, when the scan is in its frame."""
+    `spacing` the camera's sampling distance at a range and `hidden` its rays, when the
+    scan is in its frame (a node whose one missing arm they show hidden is `partial`)."""
     with timer("filter"):
         filtered = run_orthogonal_filter(scan.cloud, diameter, params, rng)
     with timer("fit"):
@@ -334,6 +347,9 @@ def _detect_at(
         if fitted is not None and fitted > NOISIER * noise + 0.0005:
             # the scan-wide estimate missed the sensor's noise: judge the fits by their own
             checked, away = _checked_nodes(filtered, scan, diameter, fitted, given, params)
+            noise = fitted
+        if hidden is not None:  # judged like the others from here on
+            checked = accept_hidden_arms(checked, hidden, diameter, noise, params)
         checked = reject_sparse_nodes(reject_rough_nodes(checked))
         if spacing is not None:
             checked = reject_thin_nodes(checked, spacing)
