@@ -21,6 +21,20 @@ def test_serve_refuses_to_start_without_the_service_commands(monkeypatch):
         default_processes([], 7447)
 
 
+@pytest.mark.parametrize(("given", "expected"), [(None, "1"), ("2", "2")])
+def test_the_services_run_one_thread_unless_the_caller_says(monkeypatch, given, expected):
+    installed = [SimpleNamespace(name=n) for n in ("perception", "pose-sampler", "sequencer")]
+    monkeypatch.setattr(stack, "entry_points", lambda group: installed)
+    for name in ("OMP_NUM_THREADS", "REBARTIE_TORCH_THREADS"):
+        if given is None:
+            monkeypatch.delenv(name, raising=False)
+        else:
+            monkeypatch.setenv(name, given)
+    for spec in default_processes([], 7447)[:2]:
+        assert spec.env["OMP_NUM_THREADS"] == expected
+        assert spec.env["REBARTIE_TORCH_THREADS"] == expected
+
+
 def test_the_services_dial_the_sequencers_loopback_endpoint(monkeypatch):
     installed = [SimpleNamespace(name=n) for n in ("perception", "pose-sampler", "sequencer")]
     monkeypatch.setattr(stack, "entry_points", lambda group: installed)

@@ -63,7 +63,9 @@ def default_processes(sequencer_args: list[str], bus_port: int) -> list[ProcessS
         )
     endpoint = json.dumps([f"tcp/127.0.0.1:{bus_port}"])
     services = [
-        ProcessSpec(name, rebartie_command(name), {"REBARTIE_BUS__CONNECT": endpoint})
+        ProcessSpec(
+            name, rebartie_command(name), {"REBARTIE_BUS__CONNECT": endpoint, **one_thread()}
+        )
         for name in SERVICE_COMMANDS
     ]
     sequencer_env = {"REBARTIE_BUS__LISTEN": endpoint, "REBARTIE_BUS__CONNECT": "[]"}
@@ -71,6 +73,17 @@ def default_processes(sequencer_args: list[str], bus_port: int) -> list[ProcessS
         "sequencer", rebartie_command("sequencer", *sequencer_args), sequencer_env
     )
     return [*services, sequencer]
+
+
+SINGLE_THREADED = ("OMP_NUM_THREADS", "REBARTIE_TORCH_THREADS")
+
+
+def one_thread() -> dict[str, str]:
+    """One OpenMP and torch thread per service unless the caller set them: the processes
+    of one machine share its cores, and threads waiting for busy ones made the pose
+    sampler far slower (a 16-node batch: 1.6-1.7 s on one thread, 32-71 s with torch's
+    default, on a loaded 2-core machine)."""
+    return {name: os.environ.get(name, "1") for name in SINGLE_THREADED}
 
 
 class LocalStack:
