@@ -3,7 +3,8 @@
 # (deploy/stack.sh: layers cached, SKIP_BUILD=1 reuses them), bring the stack up with 1 and
 # then 2 CPU pose samplers (1 torch thread each, the sequencer running 2 jobs at once) and
 # measure the throughput of 12 identical 4-node jobs and the sampling time of one 36-node
-# job, with each replica's CPU seconds and bytes received; with 2, kill a sampler mid-batch
+# job, with each replica's CPU seconds, bytes received and share of the queries (the
+# sequencer's GET /bus); with 2, kill a sampler mid-batch
 # (every job must succeed); then with two sequencers on PostgreSQL
 # (deploy/compose.postgres.yaml) kill one with jobs in flight (every job must succeed, once).
 # Prints every figure as JSON as it comes, then a table (deploy/scale_figures.py summary),
@@ -64,19 +65,20 @@ up() {  # up SAMPLERS: the stack with SAMPLERS pose samplers, ready
   done
   fail "$1 pose samplers did not come up"
 }
-samplers_usage() {  # samplers_usage LABEL: each pose sampler's CPU and bytes received so far
+samplers_usage() {  # samplers_usage WHEN:N: each pose sampler's CPU, bytes and queries so far
   # shellcheck disable=SC2046
-  figures "$1" usage --engine "$ENGINE" $(compose ps -q pose_sampler)
+  figures "usage-$1" usage --engine "$ENGINE" $(compose ps -q pose_sampler)
+  figures "queries-$1" queries --url "$api"
 }
 
 for samplers in 1 2; do
   say "$samplers pose sampler(s): 12 identical 4-node jobs, then one 36-node job"
   up "$samplers"
   "$venv/bin/python" deploy/scale_figures.py sampling --url "$api" "$work/n4/scene.ply" >/dev/null  # warm-up
-  samplers_usage "usage-before:$samplers"
+  samplers_usage "before:$samplers"
   figures "batch:$samplers" batch --url "$api" --jobs 12 "$work/n4/scene.ply" || fail "batch"
   figures "job36:$samplers" sampling --url "$api" "$work/n36/scene.ply" || fail "36 nodes"
-  samplers_usage "usage-after:$samplers"
+  samplers_usage "after:$samplers"
 done
 say "a pose sampler killed mid-batch (2 samplers)"
 victim=$(compose ps -q pose_sampler | sed -n 1p)  # not head: SIGPIPE under pipefail

@@ -6,6 +6,8 @@
     scale_figures.py sampling --url URL SCAN            the sampling stage of one job (ms)
     scale_figures.py usage --engine podman CONTAINER...  CPU seconds and bytes received
         so far by each container's main process (the work each pose sampler replica did)
+    scale_figures.py queries --url URL                  the queries the sequencer sent so far
+        to each pose sampler instance (its `GET /bus`): answered, and on the shared key
     scale_figures.py native --samplers 2 SCAN4 SCAN36   start perception, N pose samplers
         (1 torch thread each) and a sequencer (2 jobs at once) as local processes, then
         print the batch of 12 4-node jobs, the 36-node job's sampling time, a sampler
@@ -201,6 +203,14 @@ def usage(engine: str, containers: list[str]) -> dict:
     return {"replicas": replicas}
 
 
+def queries(url: str, service: str = "pose_sampler") -> dict:
+    """The queries the sequencer at `url` sent so far to `service` (`GET /bus`): answered
+    by each instance on its instance key, and answered on the shared key."""
+    found = httpx.get(f"{url}/bus", timeout=10.0).json()["services"].get(service, {})
+    answered = {entry["instance"]: entry["answered"] for entry in found.get("instances", [])}
+    return {"service": service, "answered": answered, "answered_shared": found["answered_shared"]}
+
+
 def summary(figures: list[dict]) -> str:
     """The scale-test's table from its labelled figures (see deploy/scale-test.sh)."""
     by = {figure.get("label"): figure for figure in figures}
@@ -239,6 +249,10 @@ def summary(figures: list[dict]) -> str:
         if before and after:
             lines.append(f"work per replica, {n} sampler(s), the 12-job batch and the 36-node job:")
             lines += _shares(before["replicas"], after["replicas"])
+        before, after = by.get(f"queries-before:{n}"), by.get(f"queries-after:{n}")
+        if before and after:
+            lines.append(f"queries per replica (the sequencer's GET /bus), {n} sampler(s):")
+            lines += _query_shares(before, after)
     return "\n".join(lines)
 
 
@@ -262,11 +276,32 @@ def _shares(before: dict, after: dict) -> list[str]:
     ]
 
 
+def _query_shares(before: dict, after: dict) -> list[str]:
+    """Each replica's answered queries between two query figures, as shares of all answered.
+    Those answered on the shared key (fewer than two instances served instance keys) are
+    the only instance's where there is one, else a line of their own."""
+    delta = {name: n - before["answered"].get(name, 0) for name, n in after["answered"].items()}
+    shared = after["answered_shared"] - before["answered_shared"]
+    total = sum(delta.values()) + shared or 1
+    if shared and len(delta) == 1:
+        ((name, n),) = delta.items()
+        return [f"  sampler {name}: {n + shared} queries (100%), {shared} on the shared key"]
+    lines = [
+        f"  sampler {name}: {n} queries ({100 * n / total:.0f}%)"
+        for name, n in sorted(delta.items())
+    ]
+    if shared:
+        lines.append(f"  on the shared key: {shared} queries ({100 * shared / total:.0f}%)")
+    return lines
+
+
 def main() -> int:
     """Parse the command line, print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["batch", "sampling", "usage", "native", "summary"])
-    parser.add_argument("scans", nargs="+", help="scans; usage: containers; summary: a file")
+    parser.add_argument(
+        "what", choices=["batch", "sampling", "usage", "queries", "native", "summary"]
+    )
+    parser.add_argument("scans", nargs="*", help="scans; usage: containers; summary: a file")
     parser.add_argument("--url", default="http://127.0.0.1:8000")
     parser.add_argument("--jobs", type=int, default=12)
     parser.add_argument("--samplers", type=int, default=1)
@@ -276,6 +311,8 @@ def main() -> int:
     parser.add_argument("--engine", default="podman", help="usage: the container engine")
     parser.add_argument("--label", help="a name for the figure, for summary")
     args = parser.parse_args()
+    if not args.scans and args.what != "queries":
+        parser.error(f"{args.what} needs {'a file' if args.what == 'summary' else 'scans'}")
     if args.what == "summary":
         print(summary([json.loads(line) for line in Path(args.scans[0]).read_text().splitlines()]))
         return 0
@@ -287,6 +324,8 @@ def main() -> int:
         figures = [sampling(args.url, scans[0])]
     elif args.what == "usage":
         figures = [usage(args.engine, args.scans)]
+    elif args.what == "queries":
+        figures = [queries(args.url)]
     else:
         if len(scans) != 2:
             parser.error("native needs a 4-node and a 36-node scan")

@@ -16,8 +16,11 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from rebartie.sequencer.bus_services import SAMPLE_KEY
 from rebartie.sequencer.pipeline import ServiceError
 from rebartie.sequencer.settings import SequencerSettings
+from rebartie.shared.bus import BusSettings
+from rebartie.shared.codec import decode, encode
 from rebartie.shared.schemas import (
     DebugLayers,
     PerceivedNode,
@@ -29,6 +32,7 @@ from rebartie.shared.schemas import (
     SampleRequest,
 )
 from rebartie.shared.se3 import make_transform, random_rotation
+from rebartie.shared.service import ServiceSettings, serve
 
 GRID_SPACING_M = 0.2
 CROP_RADIUS_M = 0.06
@@ -172,3 +176,33 @@ def wait_until(condition: Callable[[], object], timeout_s: float = 10.0) -> obje
 @pytest.fixture
 def until() -> Callable[..., object]:
     return wait_until
+
+
+@pytest.fixture
+def samplers(request, port, scripted):
+    """Pose sampler instances (`serve()` in threads) dialling a caller's endpoint: the
+    endpoint, and the crop count of each query each instance answered. Two, `sampler-a` and
+    `sampler-b`, unless parametrized indirectly with the instance names."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    names = getattr(request, "param", ("sampler-a", "sampler-b"))
+    served: dict[str, list[int]] = {name: [] for name in names}
+    stops, threads = [], []
+    for instance, counts in served.items():
+
+        def answer(payload: bytes, counts=counts) -> bytes:
+            request = decode(payload, SampleRequest)
+            counts.append(len(request.clouds))
+            return encode(scripted.sample(request))
+
+        settings = ServiceSettings(bus=BusSettings(connect=[endpoint]), instance=instance)
+        stops.append(threading.Event())
+        thread = threading.Thread(
+            target=serve, args=(settings, "pose_sampler", SAMPLE_KEY, answer, stops[-1])
+        )
+        thread.start()
+        threads.append(thread)
+    yield endpoint, served
+    for stop in stops:
+        stop.set()
+    for thread in threads:
+        thread.join(10)

@@ -1,10 +1,9 @@
 """A job's node crops split over idle pose samplers: two instances served by the product's
 `serve()` on a real Zenoh bus (peers on loopback), each answering as the scripted sampler
-of conftest.py (a pose at each crop's mean), so that a pose is checked against its crop."""
+of conftest.py (a pose at each crop's mean; conftest's `samplers`), so that a pose is
+checked against its crop."""
 
 from __future__ import annotations
-
-import threading
 
 import numpy as np
 import pytest
@@ -18,9 +17,7 @@ from rebartie.sequencer.bus_services import (
 )
 from rebartie.sequencer.pipeline import ServiceError
 from rebartie.shared.bus import BusSettings, open_session
-from rebartie.shared.codec import decode, encode
 from rebartie.shared.schemas import SampleReply, SampleRequest
-from rebartie.shared.service import ServiceSettings, serve
 
 
 def crop_request(count: int, seed: int | None = 7) -> SampleRequest:
@@ -58,33 +55,6 @@ def test_a_part_answered_with_too_few_poses_is_a_bad_reply(scripted):
     with pytest.raises(ServiceError) as caught:
         merge_replies(request, parts, replies)
     assert caught.value.code == "bad_reply"
-
-
-@pytest.fixture
-def samplers(port, scripted):
-    """Two pose sampler instances (`serve()` in threads) dialling a caller's endpoint."""
-    endpoint = f"tcp/127.0.0.1:{port}"
-    served: dict[str, list[int]] = {"sampler-a": [], "sampler-b": []}
-    stops, threads = [], []
-    for instance, counts in served.items():
-
-        def answer(payload: bytes, counts=counts) -> bytes:
-            request = decode(payload, SampleRequest)
-            counts.append(len(request.clouds))
-            return encode(scripted.sample(request))
-
-        settings = ServiceSettings(bus=BusSettings(connect=[endpoint]), instance=instance)
-        stops.append(threading.Event())
-        thread = threading.Thread(
-            target=serve, args=(settings, "pose_sampler", SAMPLE_KEY, answer, stops[-1])
-        )
-        thread.start()
-        threads.append(thread)
-    yield endpoint, served
-    for stop in stops:
-        stop.set()
-    for thread in threads:
-        thread.join(10)
 
 
 def test_a_36_crop_batch_runs_as_two_halves_one_per_sampler(samplers, until):

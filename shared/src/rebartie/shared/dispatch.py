@@ -112,6 +112,7 @@ class Dispatcher:
         self._outstanding: dict[tuple[str, str], list[zenoh.CancellationToken]] = {}
         self._sent: Counter[tuple[str, str]] = Counter()
         self._answered: Counter[tuple[str, str]] = Counter()
+        self._answered_shared: Counter[str] = Counter()  # by service, on the shared key
         self._queriers: dict[tuple[str, str], zenoh.Querier] = {}  # (key, instance)
         watch.add_listener(self._on_liveliness)
 
@@ -127,7 +128,10 @@ class Dispatcher:
         while True:
             taken = self._take(service, key, tried)
             if taken is None and not tried:
-                return request(self._session, key, payload, timeout_s)
+                answer = request(self._session, key, payload, timeout_s)
+                with self._lock:
+                    self._answered_shared[service] += 1
+                return answer
             if taken is None:
                 raise BusError(f"every instance of {service} went away mid-query: {tried}")
             instance, cancel = taken
@@ -155,6 +159,22 @@ class Dispatcher:
         """How many queries each instance of `service` answered for this caller (directly)."""
         with self._lock:
             return {name: n for (found, name), n in self._answered.items() if found == service}
+
+    def answered_shared(self, service: str) -> int:
+        """How many queries to `service` this caller sent to the shared key (fewer than two
+        instances serving instance keys) that were answered, by whichever instance."""
+        with self._lock:
+            return self._answered_shared[service]
+
+    def outstanding(self, service: str) -> dict[str, int]:
+        """How many queries this caller has outstanding at each instance of `service` now
+        (instance keys only)."""
+        with self._lock:
+            return {
+                name: len(cancels)
+                for (found, name), cancels in self._outstanding.items()
+                if found == service and cancels
+            }
 
     def close(self) -> None:
         """Undeclare the queriers kept for matching status."""

@@ -4,7 +4,8 @@
 Errors are JSON `{"detail": ...}` with a 4xx status: 401 a missing or wrong API key (when
 keys are configured, see security.py), 404 unknown job, 409 a conflicting state or
 idempotency key, 413 too large an upload, 422 a bad scan, params or id, 429 a full queue or
-intake (with `Retry-After`); `/readyz` answers 503 while services are missing.
+intake (with `Retry-After`); `/readyz` answers 503 while services are missing; `/bus` counts
+the queries sent to each service instance (bus_queries.py).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ValidationError
 
 from rebartie.sequencer.admission import IntakeBusyError, IntakeGate
+from rebartie.sequencer.bus_queries import BusQueries, bus_queries, read_counts
 from rebartie.sequencer.decisions import (
     DecisionError,
     DecisionsUpdate,
@@ -552,6 +554,17 @@ def readyz(runtime: RuntimeDep) -> Readiness | JSONResponse:
     missing = runtime.readiness.missing(required)
     body = Readiness(ready=not missing, services=runtime.readiness.alive(), missing=missing)
     return body if not missing else JSONResponse(body.model_dump(), status_code=503)
+
+
+@router.get("/bus", response_model=BusQueries, tags=["health"])
+def bus(runtime: RuntimeDep) -> BusQueries:
+    """The queries this sequencer sent each live (or counted) service instance: answered,
+    outstanding, and answered on the shared key."""
+    alive = runtime.readiness.alive()
+    services = [*runtime.settings.services, *alive]
+    dispatcher = getattr(runtime.services, "dispatcher", None)  # None: services in process
+    counts = None if dispatcher is None else read_counts(dispatcher, services)
+    return bus_queries(services, alive, counts)
 
 
 class ModelsPublic(BaseModel):
