@@ -128,10 +128,10 @@ class Dispatcher:
         while True:
             taken = self._take(service, key, tried)
             if taken is None and not tried:
-                answer = request(self._session, key, payload, timeout_s)
+                shared_answer = request(self._session, key, payload, timeout_s)
                 with self._lock:
                     self._answered_shared[service] += 1
-                return answer
+                return shared_answer
             if taken is None:
                 raise BusError(f"every instance of {service} went away mid-query: {tried}")
             instance, cancel = taken
