@@ -129,6 +129,7 @@ def test_queries_spread_evenly_over_two_instances_by_outstanding_count(caller, e
     assert [answer["id"] for answer in answers] == list(range(8))
     assert Counter(answer["instance"] for answer in answers) == {"echo-a": 4, "echo-b": 4}
     assert dispatcher.answered("echo") == {"echo-a": 4, "echo-b": 4}
+    assert dispatcher.answered_shared("echo") == 0 and dispatcher.outstanding("echo") == {}
     assert elapsed < 8 * 0.4  # both worked at once: 4 rounds, not 8
 
 
@@ -155,6 +156,7 @@ def test_a_single_instance_is_asked_on_the_shared_key_as_before(caller, echo_ser
     answers = ask_all(dispatcher, 2, sleep_s=0.0)
     assert [answer["instance"] for answer in answers] == ["echo-solo", "echo-solo"]
     assert dispatcher.answered("echo") == {}  # none went to an instance key
+    assert dispatcher.answered_shared("echo") == 2  # both counted on the shared key
 
 
 def test_a_replica_without_an_instance_key_is_never_addressed_directly(
