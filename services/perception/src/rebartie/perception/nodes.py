@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from rebartie.perception.clustering import dbscan_labels
 from rebartie.perception.corners import fit_corner
-from rebartie.perception.crossing import CrossingFit, fit_crossing, is_round
+from rebartie.perception.crossing import NOISY_SECTION, CrossingFit, fit_crossing, is_round
 from rebartie.perception.params import PerceptionParams
 
 
@@ -196,21 +196,19 @@ def _across_or(fit, reason, flags, across, candidate, diameter_m, noise_m, param
     node tilts it: a formwork lip standing out of the mesh a few centimetres from a bar
     turned it by over 20 degrees, and a bar's section taken across a tilted axis smears
     into a band no circle fits. The view across the mesh is then the better plane. Only
-    where one bar's section came out sharp (its residual a small share of its radius):
-    under noise near a bar's size the crop's plane is the noise's, and refitting there
+    where one bar's section came out sharp (its residual within the share `NOISY_SECTION`
+    of its radius that `fit_bar` allows a free circle fit): under noise near a bar's size
+    the crop's plane is the noise's, and refitting there
     found 14 more real nodes on 100 development scenes but passed 21 false ones, stereo
     returns 2 m away, in two others (whose scan-wide noise estimate was 0-7 mm against
     14 mm: the residuals judge instead).
     """
-    if across is None or not any(bar.residual_m <= SHARP_SECTIONS * bar.radius for bar in fit.bars):
+    if across is None or not any(bar.residual_m <= NOISY_SECTION * bar.radius for bar in fit.bars):
         return fit, reason, flags
     across_reason, across_flags = check_fit(across, candidate.mean, diameter_m, noise_m, params)
     if _check_rank(across_reason) > _check_rank(reason):  # it got further through the checks
         return across, across_reason, across_flags
     return fit, reason, flags
-
-
-SHARP_SECTIONS = 0.1  # of the bar radius: a section fitted this closely is seen sharply
 
 
 # check_fit's verdicts in the order it gives them (keep in step with it)

@@ -14,6 +14,7 @@ fattening (counted as rescued, those nodes added false positives on the dev cage
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -55,12 +56,20 @@ class RayIndex:
 
 @dataclass(frozen=True)
 class HiddenArms:
-    """What the hidden-arm check needs: the `rays` of the scan and its camera's angular
-    `pitch` (radians between pixel rays; 0 where the voxel grid hides it), `voxel_m`."""
+    """What the hidden-arm check needs: the scan's flat-surface returns `surfaces (S, 3)`
+    (camera frame), its camera's angular `pitch` (radians between pixel rays; 0 where the
+    voxel grid hides it) and `voxel_m`."""
 
-    rays: RayIndex
+    surfaces: np.ndarray
     pitch: float
     voxel_m: float
+
+    @cached_property
+    def rays(self) -> RayIndex:
+        """The surfaces by ray, indexed at the first look: a scan with no node short of one
+        arm needs none (7 of 20 development scans; the index took up to 130 ms on a wall's
+        330k returns)."""
+        return RayIndex(self.surfaces)
 
     def angle(self, range_m: float) -> float:
         """A ray's neighbourhood (radians) at a range: a pixel and a half, or a voxel."""

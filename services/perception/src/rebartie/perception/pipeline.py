@@ -37,7 +37,7 @@ from rebartie.perception.nodes import (
     reject_sparse_nodes,
     reject_thin_nodes,
 )
-from rebartie.perception.occlusion import HiddenArms, RayIndex, accept_hidden_arms
+from rebartie.perception.occlusion import HiddenArms, accept_hidden_arms
 from rebartie.perception.ordering import (
     estimate_spacing,
     layer_tolerance,
@@ -246,7 +246,7 @@ def _detect(
         pitch = angular_pitch(scan.cloud, scan.tree, params.voxel_size_m)
         spacing = sample_spacing(pitch, params.voxel_size_m)
         surfaces = scan.fine[scan.flat_coarse[scan.coarse_of_fine]]  # lips, walls, boxes
-        hidden = HiddenArms(RayIndex(surfaces), pitch, params.voxel_size_m)
+        hidden = HiddenArms(surfaces, pitch, params.voxel_size_m)
     search = partial(_detect_at, scan, noise=noise, params=params, rng=rng, away=away,
                      spacing=spacing, timer=timer, hidden=hidden)  # fmt: skip
     runs = [search(diameter)]
