@@ -208,7 +208,8 @@ def queries(url: str, service: str = "pose_sampler") -> dict:
     by each instance on its instance key, and answered on the shared key."""
     found = httpx.get(f"{url}/bus", timeout=10.0).json()["services"].get(service, {})
     answered = {entry["instance"]: entry["answered"] for entry in found.get("instances", [])}
-    return {"service": service, "answered": answered, "answered_shared": found["answered_shared"]}
+    shared = found.get("answered_shared", 0)  # a service the sequencer never saw: none
+    return {"service": service, "answered": answered, "answered_shared": shared}
 
 
 def summary(figures: list[dict]) -> str:
