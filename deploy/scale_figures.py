@@ -296,8 +296,8 @@ def _query_shares(before: dict, after: dict) -> list[str]:
     return lines
 
 
-def main() -> int:
-    """Parse the command line, print the figures."""
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line `argv` (default: this process's), checked."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "what", choices=["batch", "sampling", "usage", "queries", "native", "summary"]
@@ -311,9 +311,19 @@ def main() -> int:
     parser.add_argument("--poll-url", help="batch: follow the jobs on this sequencer")
     parser.add_argument("--engine", default="podman", help="usage: the container engine")
     parser.add_argument("--label", help="a name for the figure, for summary")
-    args = parser.parse_args()
+    # intermixed: `sampling --url URL SCAN` (options before the optional scans, which
+    # plain parse_args leaves unrecognized) parses as meant
+    args = parser.parse_intermixed_args(argv)
     if not args.scans and args.what != "queries":
         parser.error(f"{args.what} needs {'a file' if args.what == 'summary' else 'scans'}")
+    if args.what == "native" and len(args.scans) != 2:
+        parser.error("native needs a 4-node and a 36-node scan")
+    return args
+
+
+def main() -> int:
+    """Parse the command line, print the figures."""
+    args = parse_args()
     if args.what == "summary":
         print(summary([json.loads(line) for line in Path(args.scans[0]).read_text().splitlines()]))
         return 0
@@ -328,8 +338,6 @@ def main() -> int:
     elif args.what == "queries":
         figures = [queries(args.url)]
     else:
-        if len(scans) != 2:
-            parser.error("native needs a 4-node and a 36-node scan")
         figures = native(args.samplers, *scans)
     for figure in figures:
         print(json.dumps({"label": args.label, **figure} if args.label else figure), flush=True)
