@@ -4,7 +4,9 @@
 # then 2 CPU pose samplers (1 torch thread each, the sequencer running 2 jobs at once) and
 # measure the throughput of 12 identical 4-node jobs and the sampling time of one 36-node
 # job, with each replica's CPU seconds, bytes received and share of the queries (the
-# sequencer's GET /bus); with 2, kill a sampler mid-batch
+# sequencer's GET /bus), and every container's CPU seconds over the batch and over the
+# 36-node job (its cgroup, by service: where the 2 cores go); the same with 2 samplers and
+# 2 perception replicas; with 2 samplers (1 perception), kill a sampler mid-batch
 # (every job must succeed); then with two sequencers on PostgreSQL
 # (deploy/compose.postgres.yaml) kill one with jobs in flight (every job must succeed, once).
 # Prints every figure as JSON as it comes, then a table (deploy/scale_figures.py summary),
@@ -54,32 +56,55 @@ figures() {  # figures LABEL WHAT [ARGS...]: one figure, printed and kept
   "$venv/bin/python" deploy/scale_figures.py "$@" --label "$label" | tee -a "$figures_file" \
     | sed 's/^/    /'
 }
-up() {  # up SAMPLERS: the stack with SAMPLERS pose samplers, ready
-  compose up -d --no-build --scale "pose_sampler=$1" >"$work/up.log" 2>&1 \
-    || { sed 's/^/    /' "$work/up.log"; fail "compose up"; }
+up() {  # up SAMPLERS [PERCEPTION]: the stack with SAMPLERS pose samplers (and PERCEPTION
+  # perception replicas, default 1), ready: /readyz lists them all
+  local perception=${2:-1}
+  compose up -d --no-build --scale "pose_sampler=$1" --scale "perception=$perception" \
+    >"$work/up.log" 2>&1 || { sed 's/^/    /' "$work/up.log"; fail "compose up"; }
   for _ in $(seq 150); do
-    n=$(curl -s "$api/readyz" | "$venv/bin/python" -c \
-      "import json,sys; print(len(json.load(sys.stdin).get('services',{}).get('pose_sampler',[])))" 2>/dev/null || echo 0)
-    [ "$n" -ge "$1" ] && return 0
+    n=$(curl -s "$api/readyz" | "$venv/bin/python" -c "import json,sys
+found = json.load(sys.stdin).get('services', {})
+print(min(len(found.get('pose_sampler', [])) // $1, len(found.get('perception', [])) // $perception))" \
+      2>/dev/null || echo 0)
+    [ "$n" -ge 1 ] && return 0
     sleep 2
   done
-  fail "$1 pose samplers did not come up"
+  fail "$1 pose samplers and $perception perception replicas did not come up"
 }
-samplers_usage() {  # samplers_usage WHEN:N: each pose sampler's CPU, bytes and queries so far
+samplers_usage() {  # samplers_usage WHEN:RUN: each pose sampler's CPU, bytes and queries so far
   # shellcheck disable=SC2046
   figures "usage-$1" usage --engine "$ENGINE" $(compose ps -q pose_sampler)
   figures "queries-$1" queries --url "$api"
+  figures "perception-queries-$1" queries --url "$api" --service perception
+}
+cpu() {  # cpu WHEN:RUN: every container's CPU seconds so far (the ids in $containers)
+  # shellcheck disable=SC2086
+  figures "cpu-$1" cpu --engine "$ENGINE" $containers
 }
 
-for samplers in 1 2; do
-  say "$samplers pose sampler(s): 12 identical 4-node jobs, then one 36-node job"
-  up "$samplers"
-  "$venv/bin/python" deploy/scale_figures.py sampling --url "$api" "$work/n4/scene.ply" >/dev/null  # warm-up
-  samplers_usage "before:$samplers"
-  figures "batch:$samplers" batch --url "$api" --jobs 12 "$work/n4/scene.ply" || fail "batch"
-  figures "job36:$samplers" sampling --url "$api" "$work/n36/scene.ply" || fail "36 nodes"
-  samplers_usage "after:$samplers"
-done
+measure() {  # measure RUN SAMPLERS [PERCEPTION]: the batch and the 36-node job on that stack
+  local run=$1
+  up "$2" "${3:-1}"
+  # warm-up: first use of every model, one job per perception replica (each query goes to
+  # the replica sent the fewest so far)
+  figures "warm-up:$run" batch --url "$api" --jobs "${3:-1}" "$work/n4/scene.ply" >/dev/null
+  samplers_usage "before:$run"
+  containers=$(compose ps -q)
+  cpu "start:$run"
+  figures "batch:$run" batch --url "$api" --jobs 12 "$work/n4/scene.ply" || fail "batch"
+  cpu "batch:$run"
+  figures "job36:$run" sampling --url "$api" "$work/n36/scene.ply" || fail "36 nodes"
+  cpu "job36:$run"
+  samplers_usage "after:$run"
+}
+
+say "1 pose sampler: 12 identical 4-node jobs, then one 36-node job"
+measure 1 1
+say "2 pose samplers: the same"
+measure 2 2
+say "2 pose samplers and 2 perception replicas: the same"
+measure 2p2 2 2
+up 2 1  # back to 1 perception replica for the kill
 say "a pose sampler killed mid-batch (2 samplers)"
 victim=$(compose ps -q pose_sampler | sed -n 1p)  # not head: SIGPIPE under pipefail
 figures killed-sampler batch --url "$api" --jobs 12 --after 5 \
@@ -94,10 +119,13 @@ say "two sequencers on PostgreSQL: one killed with jobs in flight"
 files=(-f deploy/compose.yaml -f deploy/compose.postgres.yaml)
 up 2
 sequencer=$(compose ps -q sequencer)
+containers=$(compose ps -q)
+cpu "start:pg"
 figures killed-sequencer batch --url "$api" --poll-url "http://127.0.0.1:$((port + 1))" \
   --jobs 12 --after 5 "$work/n4/scene.ply" \
   --during "$ENGINE kill $sequencer >/dev/null && sleep 2 && $ENGINE start $sequencer >/dev/null" \
   || fail "jobs lost with a sequencer"
+cpu "batch:pg"
 
 "$venv/bin/python" - "$figures_file" <<'EOF'
 import json, sys

@@ -6,8 +6,11 @@
     scale_figures.py sampling --url URL SCAN            the sampling stage of one job (ms)
     scale_figures.py usage --engine podman CONTAINER...  CPU seconds and bytes received
         so far by each container's main process (the work each pose sampler replica did)
-    scale_figures.py queries --url URL                  the queries the sequencer sent so far
-        to each pose sampler instance (its `GET /bus`): answered, and on the shared key
+    scale_figures.py cpu --engine podman CONTAINER...    CPU seconds so far of each container
+        (its cgroup: every process in it), by compose service, and of the whole machine
+        (/proc/stat), with the time they were read
+    scale_figures.py queries --url URL [--service S]    the queries the sequencer sent so far
+        to each instance of S (pose_sampler; its `GET /bus`): answered, and on the shared key
     scale_figures.py native --samplers 2 SCAN4 SCAN36   start perception, N pose samplers
         (1 torch thread each) and a sequencer (2 jobs at once) as local processes, then
         print the batch of 12 4-node jobs, the 36-node job's sampling time, a sampler
@@ -203,6 +206,55 @@ def usage(engine: str, containers: list[str]) -> dict:
     return {"replicas": replicas}
 
 
+def cgroup_cpu_seconds(proc_cgroup: str, root: Path = Path("/sys/fs/cgroup")) -> float:
+    """CPU seconds so far of the cgroup that a process's `/proc/PID/cgroup` text names:
+    cgroup v1 `cpuacct.usage` (ns) of its cpuacct hierarchy, else v2 `cpu.stat`
+    `usage_usec` of its unified one."""
+    entries = [line.split(":", 2) for line in proc_cgroup.splitlines() if line.count(":") >= 2]
+    for _, controllers, path in entries:
+        if "cpuacct" in controllers.split(","):
+            # root/cpuacct: the hierarchy itself, or a link to cpu,cpuacct where they share one
+            usage = root / "cpuacct" / path.lstrip("/") / "cpuacct.usage"
+            return int(usage.read_text()) / 1e9
+    for _, controllers, path in entries:
+        if controllers == "":
+            stat = (root / path.lstrip("/") / "cpu.stat").read_text().split()
+            return int(stat[stat.index("usage_usec") + 1]) / 1e6
+    raise ValueError(f"no cpuacct (v1) nor unified (v2) cgroup in {proc_cgroup!r}")
+
+
+def host_busy_seconds(proc_stat: str) -> float:
+    """CPU seconds the whole machine was busy so far, every core together (`/proc/stat`'s
+    first line less idle and iowait; guest time is already in user)."""
+    fields = [int(n) for n in proc_stat.splitlines()[0].split()[1:9]]
+    user, nice, system, _idle, _iowait, irq, softirq, steal = fields
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu(engine: str, containers: list[str]) -> dict:
+    """CPU seconds so far of each container (its cgroup: every process in it, children
+    included), by compose service and the first 12 characters of its id; the host PID of
+    its process 1 (another PID later: the container was restarted and its count started
+    again); the whole machine's busy CPU seconds, and when they were read (monotonic s)."""
+    command = [engine, "inspect", *containers]
+    found = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
+    services: dict[str, dict] = {}
+    for container in found:
+        pid = container["State"]["Pid"]
+        labels = container["Config"].get("Labels") or {}
+        service = labels.get("com.docker.compose.service", container["Name"].lstrip("/"))
+        used = cgroup_cpu_seconds(Path(f"/proc/{pid}/cgroup").read_text())
+        services.setdefault(service, {})[container["Id"][:12]] = {
+            "cpu_s": round(used, 3),
+            "pid": pid,
+        }
+    return {
+        "services": services,
+        "host_busy_s": round(host_busy_seconds(Path("/proc/stat").read_text()), 2),
+        "at_s": round(time.monotonic(), 3),
+    }
+
+
 def queries(url: str, service: str = "pose_sampler") -> dict:
     """The queries the sequencer at `url` sent so far to `service` (`GET /bus`): answered
     by each instance on its instance key, and answered on the shared key."""
@@ -212,26 +264,49 @@ def queries(url: str, service: str = "pose_sampler") -> dict:
     return {"service": service, "answered": answered, "answered_shared": shared}
 
 
+# the stacks of a scale-test (deploy/scale-test.sh): label suffix, name, name of its ratio to 1
+RUNS = (
+    ("1", "1 sampler", None),
+    ("2", "2 samplers", "2 vs 1"),
+    ("2p2", "2 samplers, 2 perception", "vs 1"),
+)
+# the CPU figures' phases: the snapshots (cpu-WHEN:RUN) before and after, the stacks measured
+CPU_PHASES = (
+    ("the 12-job batch", "cpu-start", "cpu-batch", [*RUNS, ("pg", "2 sequencers, 1 killed", None)]),
+    ("the 36-node job", "cpu-batch", "cpu-job36", list(RUNS)),
+)
+SERVICE_ORDER = ("perception", "pose_sampler", "sequencer", "sequencer_b", "zenohd", "postgres")
+
+
 def summary(figures: list[dict]) -> str:
     """The scale-test's table from its labelled figures (see deploy/scale-test.sh)."""
     by = {figure.get("label"): figure for figure in figures}
     machine, end = by.get("machine", {}), by.get("machine-end", {})
+    runs = [run for run in RUNS if any(f"{what}:{run[0]}" in by for what in ("batch", "job36"))]
+    header = ["figure"] + [c for _, name, ratio in runs for c in (name, ratio) if c] + ["goal"]
     lines = [
         f"scale-test on {machine.get('cores', '?')} cores (load average at the start "
         f"{machine.get('loadavg', '?')}, at the end {end.get('loadavg', '?')})",
-        "| figure | 1 sampler | 2 samplers | 2 vs 1 | goal |",
-        "| --- | --- | --- | --- | --- |",
+        _row(header),
+        _row(["---"] * len(header)),
     ]
     rows = [
         ("12 identical 4-node jobs, jobs/min", "batch", lambda f: f["jobs_per_min"], ">= 1.7x"),
         ("one 36-node job, sampling stage s", "job36", lambda f: f["sampling_ms"] / 1e3, "<= 0.6x"),
     ]
     for name, label, value, goal in rows:
-        one, two = (by.get(f"{label}:{n}") for n in (1, 2))
-        if one and two:
-            a, b = value(one), value(two)
-            lines.append(f"| {name} | {a:.2f} | {b:.2f} | {b / a:.2f}x | {goal} |")
-    nodes = [by[f"job36:{n}"]["nodes"] for n in (1, 2) if f"job36:{n}" in by]
+        found = {key: by[f"{label}:{key}"] for key, _, _ in runs if f"{label}:{key}" in by}
+        if not found:
+            continue
+        cells = [name]
+        for key, _, ratio in runs:
+            here = value(found[key]) if key in found else None
+            cells.append("-" if here is None else f"{here:.2f}")
+            if ratio:
+                base = value(found["1"]) if "1" in found else None
+                cells.append("-" if here is None or not base else f"{here / base:.2f}x")
+        lines.append(_row([*cells, goal]))
+    nodes = [by[f"job36:{key}"]["nodes"] for key, _, _ in runs if f"job36:{key}" in by]
     lines.append(f"(the 36-node job: {' and '.join(map(str, nodes))} nodes planned)")
     for label, what in (
         ("killed-sampler", "a pose sampler killed mid-batch (2 samplers)"),
@@ -245,16 +320,100 @@ def summary(figures: list[dict]) -> str:
                 f"attempts per job {f['attempts']}, jobs in the store {f['jobs_in_store']}"
                 + _resent(by.get(f"{label}-resent"))
             )
-    for n in (1, 2):
-        before, after = by.get(f"usage-before:{n}"), by.get(f"usage-after:{n}")
+    lines += cpu_tables(by, machine.get("cores"))
+    for key, name, _ in RUNS:
+        before, after = by.get(f"usage-before:{key}"), by.get(f"usage-after:{key}")
         if before and after:
-            lines.append(f"work per replica, {n} sampler(s), the 12-job batch and the 36-node job:")
+            lines.append(f"work per replica, {name}, the 12-job batch and the 36-node job:")
             lines += _shares(before["replicas"], after["replicas"])
-        before, after = by.get(f"queries-before:{n}"), by.get(f"queries-after:{n}")
-        if before and after:
-            lines.append(f"queries per replica (the sequencer's GET /bus), {n} sampler(s):")
-            lines += _query_shares(before, after)
+        for service, noun in (("", "sampler"), ("perception-", "perception")):
+            before = by.get(f"{service}queries-before:{key}")
+            after = by.get(f"{service}queries-after:{key}")
+            if before and after:
+                lines.append(f"{noun} queries per replica (the sequencer's GET /bus), {name}:")
+                lines += _query_shares(before, after, noun)
     return "\n".join(lines)
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def cpu_used(before: dict, after: dict) -> dict[str, dict[str, tuple[float, bool]]]:
+    """Each container's CPU seconds between two `cpu` figures, by service and container:
+    (seconds, whole) where whole is false for one started, restarted or gone in between
+    (its count since its last start, or nothing)."""
+    used: dict[str, dict[str, tuple[float, bool]]] = {}
+    services = sorted(set(before["services"]) | set(after["services"]))
+    for service in services:
+        was, now = before["services"].get(service, {}), after["services"].get(service, {})
+        for container in sorted(set(was) | set(now)):
+            a, b = was.get(container), now.get(container)
+            if a and b and a["pid"] == b["pid"]:
+                used.setdefault(service, {})[container] = (b["cpu_s"] - a["cpu_s"], True)
+            else:
+                used.setdefault(service, {})[container] = (b["cpu_s"] if b else 0.0, False)
+    return used
+
+
+def cpu_tables(by: dict[str, dict], cores: int | None) -> list[str]:
+    """Per phase (the 12-job batch, the 36-node job), each service's CPU seconds in each
+    stack measured, their sum, the wall time between the snapshots and the sum's share of
+    the ceiling (`cores` x wall), and the whole machine's."""
+    lines = []
+    for phase, first, last, runs in CPU_PHASES:
+        found = [
+            (name, by[f"{first}:{key}"], by[f"{last}:{key}"])
+            for key, name, _ in runs
+            if f"{first}:{key}" in by and f"{last}:{key}" in by
+        ]
+        if not found:
+            continue
+        used = [cpu_used(before, after) for _, before, after in found]
+        names = {service for one in used for service in one}
+        services = [s for s in SERVICE_ORDER if s in names] + sorted(names - set(SERVICE_ORDER))
+        lines += [
+            f"CPU seconds per service over {phase} (each container's cgroup, replicas in ()):",
+            _row(["service"] + [name for name, _, _ in found]),
+            _row(["---"] * (len(found) + 1)),
+        ]
+        partial = False
+        for service in services:
+            cells = [service]
+            for one in used:
+                replicas = one.get(service)
+                if not replicas:
+                    cells.append("-")
+                    continue
+                total = sum(s for s, _ in replicas.values())
+                cell = f"{total:.1f}"
+                if len(replicas) > 1:
+                    cell += " (" + " + ".join(f"{s:.1f}" for s, _ in replicas.values()) + ")"
+                if not all(whole for _, whole in replicas.values()):
+                    cell, partial = cell + " *", True
+                cells.append(cell)
+            lines.append(_row(cells))
+        totals = [sum(s for r in one.values() for s, _ in r.values()) for one in used]
+        walls = [after["at_s"] - before["at_s"] for _, before, after in found]
+        busy = [after["host_busy_s"] - before["host_busy_s"] for _, before, after in found]
+        lines.append(_row(["all containers"] + [f"{t:.1f}" for t in totals]))
+        lines.append(_row(["wall s"] + [f"{w:.1f}" for w in walls]))
+        if cores:
+            lines.append(
+                _row(
+                    [f"all containers / ({cores} cores x wall)"]
+                    + [f"{100 * t / (cores * w):.0f}%" for t, w in zip(totals, walls, strict=True)]
+                )
+            )
+            lines.append(
+                _row(
+                    [f"whole machine busy / ({cores} cores x wall)"]
+                    + [f"{100 * b / (cores * w):.0f}%" for b, w in zip(busy, walls, strict=True)]
+                )
+            )
+        if partial:
+            lines.append("(* a container started, restarted or gone meanwhile: its CPU since then)")
+    return lines
 
 
 def _resent(figure: dict | None) -> str:
@@ -277,7 +436,7 @@ def _shares(before: dict, after: dict) -> list[str]:
     ]
 
 
-def _query_shares(before: dict, after: dict) -> list[str]:
+def _query_shares(before: dict, after: dict, noun: str = "sampler") -> list[str]:
     """Each replica's answered queries between two query figures, as shares of all answered.
     Those answered on the shared key (fewer than two instances served instance keys) are
     the only instance's where there is one, else a line of their own."""
@@ -286,9 +445,9 @@ def _query_shares(before: dict, after: dict) -> list[str]:
     total = sum(delta.values()) + shared or 1
     if shared and len(delta) == 1:
         ((name, n),) = delta.items()
-        return [f"  sampler {name}: {n + shared} queries (100%), {shared} on the shared key"]
+        return [f"  {noun} {name}: {n + shared} queries (100%), {shared} on the shared key"]
     lines = [
-        f"  sampler {name}: {n} queries ({100 * n / total:.0f}%)"
+        f"  {noun} {name}: {n} queries ({100 * n / total:.0f}%)"
         for name, n in sorted(delta.items())
     ]
     if shared:
@@ -300,22 +459,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line `argv` (default: this process's), checked."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "what", choices=["batch", "sampling", "usage", "queries", "native", "summary"]
+        "what", choices=["batch", "sampling", "usage", "cpu", "queries", "native", "summary"]
     )
-    parser.add_argument("scans", nargs="*", help="scans; usage: containers; summary: a file")
+    parser.add_argument("scans", nargs="*", help="scans; usage, cpu: containers; summary: a file")
     parser.add_argument("--url", default="http://127.0.0.1:8000")
     parser.add_argument("--jobs", type=int, default=12)
     parser.add_argument("--samplers", type=int, default=1)
     parser.add_argument("--during", help="batch: a shell command to run meanwhile")
     parser.add_argument("--after", type=float, default=3.0, help="seconds before --during")
     parser.add_argument("--poll-url", help="batch: follow the jobs on this sequencer")
-    parser.add_argument("--engine", default="podman", help="usage: the container engine")
+    parser.add_argument("--engine", default="podman", help="usage, cpu: the container engine")
+    parser.add_argument("--service", default="pose_sampler", help="queries: of this service")
     parser.add_argument("--label", help="a name for the figure, for summary")
     # intermixed: `sampling --url URL SCAN` (options before the optional scans, which
     # plain parse_args leaves unrecognized) parses as meant
     args = parser.parse_intermixed_args(argv)
     if not args.scans and args.what != "queries":
-        parser.error(f"{args.what} needs {'a file' if args.what == 'summary' else 'scans'}")
+        needs = {"summary": "a file", "usage": "containers", "cpu": "containers"}
+        parser.error(f"{args.what} needs {needs.get(args.what, 'scans')}")
     if args.what == "native" and len(args.scans) != 2:
         parser.error("native needs a 4-node and a 36-node scan")
     return args
@@ -335,8 +496,10 @@ def main() -> int:
         figures = [sampling(args.url, scans[0])]
     elif args.what == "usage":
         figures = [usage(args.engine, args.scans)]
+    elif args.what == "cpu":
+        figures = [cpu(args.engine, args.scans)]
     elif args.what == "queries":
-        figures = [queries(args.url)]
+        figures = [queries(args.url, args.service)]
     else:
         figures = native(args.samplers, *scans)
     for figure in figures:
