@@ -223,19 +223,22 @@ def cgroup_cpu_seconds(proc_cgroup: str, root: Path = Path("/sys/fs/cgroup")) ->
     raise ValueError(f"no cpuacct (v1) nor unified (v2) cgroup in {proc_cgroup!r}")
 
 
-def host_busy_seconds(proc_stat: str) -> float:
-    """CPU seconds the whole machine was busy so far, every core together (`/proc/stat`'s
-    first line less idle and iowait; guest time is already in user)."""
+def host_seconds(proc_stat: str) -> tuple[float, float]:
+    """CPU seconds so far of the whole machine, every core together (`/proc/stat`'s first
+    line): busy (user, nice, system, irq, softirq; guest time is already in user) and
+    stolen by the hypervisor (steal: time a virtual core wanted and did not get)."""
     fields = [int(n) for n in proc_stat.splitlines()[0].split()[1:9]]
     user, nice, system, _idle, _iowait, irq, softirq, steal = fields
-    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return (user + nice + system + irq + softirq) / tick, steal / tick
 
 
 def cpu(engine: str, containers: list[str]) -> dict:
     """CPU seconds so far of each container (its cgroup: every process in it, children
     included), by compose service and the first 12 characters of its id; the host PID of
     its process 1 (another PID later: the container was restarted and its count started
-    again); the whole machine's busy CPU seconds, and when they were read (monotonic s)."""
+    again); the whole machine's busy and stolen CPU seconds, and when they were read
+    (monotonic s)."""
     command = [engine, "inspect", *containers]
     found = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
     services: dict[str, dict] = {}
@@ -248,9 +251,11 @@ def cpu(engine: str, containers: list[str]) -> dict:
             "cpu_s": round(used, 3),
             "pid": pid,
         }
+    busy, steal = host_seconds(Path("/proc/stat").read_text())
     return {
         "services": services,
-        "host_busy_s": round(host_busy_seconds(Path("/proc/stat").read_text()), 2),
+        "host_busy_s": round(busy, 2),
+        "host_steal_s": round(steal, 2),
         "at_s": round(time.monotonic(), 3),
     }
 
@@ -359,7 +364,7 @@ def cpu_used(before: dict, after: dict) -> dict[str, dict[str, tuple[float, bool
 def cpu_tables(by: dict[str, dict], cores: int | None) -> list[str]:
     """Per phase (the 12-job batch, the 36-node job), each service's CPU seconds in each
     stack measured, their sum, the wall time between the snapshots and the sum's share of
-    the ceiling (`cores` x wall), and the whole machine's."""
+    the ceiling (`cores` x wall), and the whole machine's (busy, and stolen where counted)."""
     lines = []
     for phase, first, last, runs in CPU_PHASES:
         found = [
@@ -396,6 +401,10 @@ def cpu_tables(by: dict[str, dict], cores: int | None) -> list[str]:
         totals = [sum(s for r in one.values() for s, _ in r.values()) for one in used]
         walls = [after["at_s"] - before["at_s"] for _, before, after in found]
         busy = [after["host_busy_s"] - before["host_busy_s"] for _, before, after in found]
+        steal = [
+            after.get("host_steal_s", 0.0) - before.get("host_steal_s", 0.0)
+            for _, before, after in found
+        ]
         lines.append(_row(["all containers"] + [f"{t:.1f}" for t in totals]))
         lines.append(_row(["wall s"] + [f"{w:.1f}" for w in walls]))
         if cores:
@@ -411,6 +420,16 @@ def cpu_tables(by: dict[str, dict], cores: int | None) -> list[str]:
                     + [f"{100 * b / (cores * w):.0f}%" for b, w in zip(busy, walls, strict=True)]
                 )
             )
+            if any("host_steal_s" in after for _, _, after in found):
+                lines.append(
+                    _row(
+                        [f"stolen by the hypervisor / ({cores} cores x wall)"]
+                        + [
+                            f"{100 * t / (cores * w):.0f}%"
+                            for t, w in zip(steal, walls, strict=True)
+                        ]
+                    )
+                )
         if partial:
             lines.append("(* a container started, restarted or gone meanwhile: its CPU since then)")
     return lines

@@ -90,13 +90,15 @@ def test_cgroup_cpu_seconds_v1_and_v2(scale_figures, tmp_path):
         scale_figures.cgroup_cpu_seconds("3:memory:/x\n", v1)
 
 
-def test_host_busy_seconds(scale_figures):
+def test_host_seconds_busy_and_stolen(scale_figures):
     tick = scale_figures.os.sysconf("SC_CLK_TCK")
-    stat = f"cpu  {tick} 0 {tick} 99999 500 0 0 0 0 0\ncpu0 1 0 1 1 0 0 0 0 0 0\n"
-    assert scale_figures.host_busy_seconds(stat) == 2.0
+    stat = f"cpu  {tick} 0 {tick} 99999 500 0 0 {tick // 2} 0 0\ncpu0 1 0 1 1 0 0 0 0 0 0\n"
+    assert scale_figures.host_seconds(stat) == (2.0, 0.5)
 
 
-def _cpu(at_s: float, host_s: float, **services: dict[str, tuple[float, int]]) -> dict:
+def _cpu(
+    at_s: float, host_s: float, steal_s: float = 0.0, **services: dict[str, tuple[float, int]]
+) -> dict:
     """A `cpu` figure: per service, container -> (cpu_s, pid)."""
     return {
         "services": {
@@ -104,6 +106,7 @@ def _cpu(at_s: float, host_s: float, **services: dict[str, tuple[float, int]]) -
             for service, found in services.items()
         },
         "host_busy_s": host_s,
+        "host_steal_s": steal_s,
         "at_s": at_s,
     }
 
@@ -129,8 +132,12 @@ def test_cpu_tables_per_service_sum_and_ceiling_share(scale_figures):
             zenohd={"z": (2.5, 9)},
         ),
         # a sequencer killed and started again (another PID): its count since its start
-        "cpu-start:pg": _cpu(300.0, 3000.0, sequencer={"q": (7.0, 20)}, postgres={"db": (1.0, 30)}),
-        "cpu-batch:pg": _cpu(310.0, 3010.0, sequencer={"q": (2.0, 21)}, postgres={"db": (2.0, 30)}),
+        "cpu-start:pg": _cpu(
+            300.0, 3000.0, 40.0, sequencer={"q": (7.0, 20)}, postgres={"db": (1.0, 30)}
+        ),
+        "cpu-batch:pg": _cpu(
+            310.0, 3010.0, 46.0, sequencer={"q": (2.0, 21)}, postgres={"db": (2.0, 30)}
+        ),
     }
     lines = scale_figures.cpu_tables(by, 2)
     assert lines[1] == "| service | 1 sampler | 2 samplers, 2 perception | 2 sequencers, 1 killed |"
@@ -147,6 +154,9 @@ def test_cpu_tables_per_service_sum_and_ceiling_share(scale_figures):
     )
     assert rows["whole machine busy / (2 cores x wall)"] == (
         "| whole machine busy / (2 cores x wall) | 95% | 94% | 50% |"
+    )
+    assert rows["stolen by the hypervisor / (2 cores x wall)"] == (
+        "| stolen by the hypervisor / (2 cores x wall) | 0% | 0% | 30% |"
     )
     assert lines[-1].startswith("(* a container started, restarted or gone meanwhile")
     assert not any("36-node" in line for line in lines)  # no job36 snapshots
