@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rebartie.perception.scale import estimate_bar_diameter, uniform_width
+from rebartie.perception.scale import away_from_curvature, estimate_bar_diameter, uniform_width
 from rebartie.perception.voxels import voxel_downsample
 
 
@@ -35,3 +35,14 @@ def test_no_bar_no_diameter(make_plane):
     fine, _ = voxel_downsample(points, 0.003)
     coarse, _ = voxel_downsample(fine, 0.008)
     assert estimate_bar_diameter(fine, coarse, np.random.default_rng(4)) is None
+
+
+def test_a_handful_of_curvature_votes_orients_nothing():
+    """3 bar pieces are too few to say, even agreeing (a far stereo mesh put every node a
+    bar's width toward the camera on such a vote); 20 voting 16 to 4 are not."""
+    depth = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.6, 0.8, 0.0]])
+    assert away_from_curvature(np.array([1.0, 1.0, 1.0]), depth) is None
+    many = np.where(np.arange(20) < 16, 1.0, -1.0)
+    away = away_from_curvature(many, np.tile([0.0, 1.0, 0.0], (20, 1)))
+    assert away is not None and away @ [0.0, 1.0, 0.0] > 0.99
+    assert away_from_curvature(np.zeros(0), np.zeros((0, 3))) is None

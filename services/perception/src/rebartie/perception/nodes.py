@@ -268,7 +268,9 @@ THIN_SHARE = 0.45  # of the mesh's upper-quartile points for the range: fewer, a
 
 
 def reject_thin_nodes(
-    nodes: list[CheckedNode], spacing: Callable[[float], float]
+    nodes: list[CheckedNode],
+    spacing: Callable[[float], float],
+    visible: Callable[[CrossingFit, int], float] | None = None,
 ) -> list[CheckedNode]:
     """The nodes, with accepted ones whose bars hold far fewer points than bars at their
     range do rejected (`reason` "far fewer points than its range gives").
@@ -278,31 +280,48 @@ def reject_thin_nodes(
     Scaled so, a mesh's real nodes agree within a few times; a few stray returns far out
     in the noise, fitted as two bars, hold a small share of that, however many such
     specks there are (the reference is the upper quartile). With under three nodes
-    nothing is judged.
+    nothing is judged. `visible(fit, k)`, where given, is the share of bar k's length the
+    camera's rays reach: a node below the limit is judged again over that share only.
     """
+
+    def density(node: CheckedNode, share: Callable[[CrossingFit, int], float]) -> float:
+        scale = spacing(float(np.linalg.norm(node.center))) ** 2
+        bars = node.fit.bars
+        return min(bars[k].count * scale / bars[k].radius / share(node.fit, k) for k in (0, 1))
+
     return _reject_unlike_the_mesh(
         nodes,
-        lambda node: min(
-            bar.count * spacing(float(np.linalg.norm(node.center))) ** 2 / bar.radius
-            for bar in node.fit.bars
-        ),
+        lambda node: density(node, lambda fit, k: 1.0),
         lambda values: THIN_SHARE * float(np.percentile(values, 75)),
         above=False,
         reason="far fewer points than its range gives",
+        second_look=None if visible is None else (lambda node: density(node, visible)),
     )
 
 
-def _reject_unlike_the_mesh(nodes, measure, limit_of, above: bool, reason: str):
+def _reject_unlike_the_mesh(nodes, measure, limit_of, above: bool, reason: str,
+                           second_look=None):  # fmt: skip
     """The nodes, with accepted ones whose fit's `measure` lies beyond the limit that
     `limit_of` sets from every accepted node's (above it when `above`, else below it)
-    rejected with `reason`; with under three accepted nodes nothing is judged."""
+    rejected with `reason`; with under three accepted nodes nothing is judged. A node
+    beyond the limit is measured again by `second_look`, where given (a costlier, finer
+    measure), and kept if that brings it within."""
     values = {i: measure(node) for i, node in enumerate(nodes) if node.accepted and node.fit}
     if len(values) < 3:
         return nodes
     limit = limit_of(list(values.values()))
+
+    def beyond(value: float) -> bool:
+        return value > limit if above else value < limit
+
+    def rejected(i: int, node: CheckedNode) -> bool:
+        if i not in values or not beyond(values[i]):
+            return False
+        return second_look is None or beyond(second_look(node))
+
     return [
         CheckedNode(node.candidate, node.center, node.fit, reason, ())
-        if i in values and (values[i] > limit if above else values[i] < limit)
+        if rejected(i, node)
         else node
         for i, node in enumerate(nodes)
     ]

@@ -9,10 +9,15 @@ tells the two apart. The occluders are the scan's flat surfaces: behind another 
 bars a node is vouched for by the mesh's lines instead (`mesh_lines`), and a cage's far
 side, seen through its near side, is placed centimetres off under stereo noise and edge
 fattening (counted as rescued, those nodes added false positives on the dev cages).
+
+The same rays say how much of a bar's length the camera saw at all (`visible_share`): a
+far layer's bars, or a cage's far side, lie partly behind nearer bars and hold fewer
+returns than their range gives; the range check judges them over the length in view.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -20,6 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from rebartie.perception.crossing import BarFit, CrossingFit, arm_reach
+from rebartie.perception.mesh_lines import matching_line, mesh_lines
 from rebartie.perception.nodes import CheckedNode, check_fit
 from rebartie.perception.params import PerceptionParams
 
@@ -38,16 +44,19 @@ class RayIndex:
         self.ranges = ranges[usable]
         self.tree = cKDTree(points[usable] / self.ranges[:, None])
 
-    def blocked(self, positions: np.ndarray, clearance_m: float, angle: float) -> np.ndarray:
-        """Whether each position `(K, 3)` lies behind a return over `clearance_m` nearer to
-        the camera, on a ray within `angle` (radians) of the position's own `(K,)`."""
+    def blocked(
+        self, positions: np.ndarray, clearance_m: float, angle: float, returns: int = 1
+    ) -> np.ndarray:
+        """Whether each position `(K, 3)` lies behind at least `returns` returns over
+        `clearance_m` nearer to the camera, on rays within `angle` (radians) of its own
+        `(K,)`."""
         ranges = np.linalg.norm(positions, axis=1)
         rays = positions / np.maximum(ranges, 1e-12)[:, None]
         chord = 2.0 * np.sin(angle / 2.0)
         near = self.tree.query_ball_point(rays, chord)
         return np.array(
             [
-                bool(len(k)) and bool(np.any(self.ranges[k] < r - clearance_m))
+                len(k) >= returns and int(np.sum(self.ranges[k] < r - clearance_m)) >= returns
                 for k, r in zip(near, ranges, strict=True)
             ],
             dtype=bool,
@@ -63,6 +72,7 @@ class HiddenArms:
     surfaces: np.ndarray
     pitch: float
     voxel_m: float
+    returns: np.ndarray | None = None  # every return `(F, 3)`: what may hide a bar's length
 
     @cached_property
     def rays(self) -> RayIndex:
@@ -70,6 +80,11 @@ class HiddenArms:
         arm needs none (7 of 20 development scans; the index took up to 130 ms on a wall's
         330k returns)."""
         return RayIndex(self.surfaces)
+
+    @cached_property
+    def all_rays(self) -> RayIndex:
+        """Every return by ray (the surfaces where `returns` is not given), at first use."""
+        return RayIndex(self.surfaces if self.returns is None else self.returns)
 
     def angle(self, range_m: float) -> float:
         """A ray's neighbourhood (radians) at a range: a pixel and a half, or a voxel."""
@@ -128,3 +143,53 @@ def arm_positions(fit: CrossingFit, bar: BarFit, other: BarFit, side: float) -> 
     foot = bar.point - along * bar.direction  # the axis where it crosses the other bar
     front = foot - bar.radius * fit.normal  # the normal points away from the camera
     return front + side * np.outer(steps, bar.direction)
+
+
+LENGTH_SAMPLES = 12  # positions along a bar's fitted length whose rays are looked at
+LEAST_VISIBLE = 0.25  # a bar seen over less of its length is judged as if seen over this
+OCCLUDER_RETURNS = 3  # a bar in front fills a ray's neighbourhood; flying pixels dot it
+NEARER_LAYER_M = 0.05  # occluders this far in front: another layer, a cage's near side
+SHARP_ENOUGH = 0.35  # of a bar's radius: rougher sections place a far side's node poorly
+
+
+def visible_share(fit: CrossingFit, k: int, reach_m: float, hidden: HiddenArms,
+                  noise_m: float) -> float:  # fmt: skip
+    """Share of bar `k`'s front surface within `reach_m` of the node (past the other bar's
+    half-width, which hides the back bar at every node alike) whose rays reach it: a far
+    layer's or a cage's far side's bars lie partly behind the near bars, and so hold fewer
+    returns than their range gives."""
+    bar, other = fit.bars[k], fit.bars[1 - k]
+    start = arm_reach(bar.direction, bar.radius, other.direction, other.radius)
+    if start >= reach_m:
+        return 1.0
+    steps = np.linspace(start, reach_m, LENGTH_SAMPLES // 2)
+    along = (bar.point - fit.center) @ bar.direction
+    front = bar.point - along * bar.direction - bar.radius * fit.normal
+    positions = front + np.outer(np.concatenate([steps, -steps]), bar.direction)
+    angle = hidden.angle(float(np.linalg.norm(fit.center)))
+    clearance = max(2 * bar.radius + 3 * noise_m + 0.002, NEARER_LAYER_M)
+    blocked = hidden.all_rays.blocked(positions, clearance, angle, OCCLUDER_RETURNS)
+    return max(1.0 - float(blocked.mean()), LEAST_VISIBLE)
+
+
+def length_in_view(
+    checked: list[CheckedNode], hidden: HiddenArms, reach_m: float, noise_m: float
+) -> Callable[[CrossingFit, int], float]:
+    """`visible_share` for the range check, credited only to a node with a bar along the
+    mesh line of another accepted node (a far layer's nodes line up with each other, while
+    a fit on a wall behind the mesh, its rays stopped by the mesh, stands alone) and with
+    sharp sections: with residuals past a third of a bar's radius (stereo past 1.3 m,
+    where edge fattening fills a far bar's silhouette at the near bar's depth) a far
+    side's node comes out a centimetre or two toward the camera, a false node."""
+    accepted = [c for c in checked if c.accepted and c.fit is not None]
+
+    def share(fit: CrossingFit, k: int) -> float:
+        roughest = max(bar.residual_m for bar in fit.bars)
+        if roughest > SHARP_ENOUGH * max(bar.radius for bar in fit.bars):
+            return 1.0
+        lines = mesh_lines([c for c in accepted if c.fit is not fit], noise_m)
+        if all(matching_line(bar, lines, noise_m) is None for bar in fit.bars):
+            return 1.0
+        return visible_share(fit, k, reach_m, hidden, noise_m)
+
+    return share

@@ -37,7 +37,7 @@ from rebartie.perception.nodes import (
     reject_sparse_nodes,
     reject_thin_nodes,
 )
-from rebartie.perception.occlusion import HiddenArms, accept_hidden_arms
+from rebartie.perception.occlusion import HiddenArms, accept_hidden_arms, length_in_view
 from rebartie.perception.ordering import (
     estimate_spacing,
     layer_tolerance,
@@ -246,7 +246,7 @@ def _detect(
         pitch = angular_pitch(scan.cloud, scan.tree, params.voxel_size_m)
         spacing = sample_spacing(pitch, params.voxel_size_m)
         surfaces = scan.fine[scan.flat_coarse[scan.coarse_of_fine]]  # lips, walls, boxes
-        hidden = HiddenArms(surfaces, pitch, params.voxel_size_m)
+        hidden = HiddenArms(surfaces, pitch, params.voxel_size_m, scan.fine)
     search = partial(_detect_at, scan, noise=noise, params=params, rng=rng, away=away,
                      spacing=spacing, timer=timer, hidden=hidden)  # fmt: skip
     runs = [search(diameter)]
@@ -352,7 +352,9 @@ def _detect_at(
             checked = accept_hidden_arms(checked, hidden, diameter, noise, params)
         checked = reject_sparse_nodes(reject_rough_nodes(checked))
         if spacing is not None:
-            checked = reject_thin_nodes(checked, spacing)
+            reach = params.fit_radius_factor * diameter  # the fits' window
+            visible = None if hidden is None else length_in_view(checked, hidden, reach, noise)
+            checked = reject_thin_nodes(checked, spacing, visible)
     return _Detection(diameter, filtered, checked, away)
 
 

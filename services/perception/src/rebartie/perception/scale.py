@@ -117,16 +117,22 @@ def round_section(curvature: np.ndarray, widths: np.ndarray) -> np.ndarray:
     return (ratio > 0.25) & (ratio < 2.5)
 
 
+VOTE_SIGMAS = 2.0  # how far past chance the pieces' summed votes must reach
+
+
 def away_from_curvature(curvature: np.ndarray, depth_axes: np.ndarray) -> np.ndarray | None:
     """The direction `(3,)` away from the camera that bar pieces agree on, or None.
 
     A camera sees the near half of a bar, which bulges toward it: along a cross-section's
     depth axis `(S, 3)` the arc's curvature is positive when that axis points away. Needs
-    the pieces' votes to agree (mean vote length over a half).
+    the pieces' votes to agree (mean vote length over a half) beyond chance: random signs
+    sum to about the square root of their count, so a handful of pieces says nothing (3
+    cross-sections of a far stereo mesh, fattened flat, voted 2 to 1 for the wrong side).
     """
     votes = np.sign(curvature)[:, None] * depth_axes
     total = votes.sum(axis=0)
-    if len(votes) == 0 or np.linalg.norm(total) < 0.5 * len(votes):
+    needed = max(0.5 * len(votes), VOTE_SIGMAS * np.sqrt(len(votes)))
+    if len(votes) == 0 or np.linalg.norm(total) < needed:
         return None
     return total / np.linalg.norm(total)
 
