@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from rebartie.perception import PerceptionParams, perceive
+from rebartie.perception.nodes import CheckedNode, NodeCandidate
+from rebartie.perception.pipeline import _Detection, replaces
 from rebartie.shared.errors import ScanError
 from rebartie.shared.se3 import random_transform, transform_points
 
@@ -201,3 +205,31 @@ def test_voxel_crops_equal_the_plain_ball_crops(make_grid):
     plain = node_crops(scene.points, scene.centers, 0.06)
     for a, b in zip(fast, plain, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02):
+    """A size search at 20 mm: `fits` fitted candidates, `accepted` of them accepted,
+    `clean` of those without a quality flag, their bars fitted `fitted_m` thick."""
+    bar = SimpleNamespace(radius=fitted_m / 2)
+    fit = SimpleNamespace(bars=(bar, bar))
+
+    def node(k: int) -> CheckedNode:
+        reason = "" if k < accepted else "not round bars"
+        flags = () if k < clean else ("noisy",)
+        return CheckedNode(NodeCandidate(k, np.zeros(3), 20), np.zeros(3), fit, reason, flags)
+
+    return _Detection(0.02, None, [node(k) for k in range(fits)], None)
+
+
+@pytest.mark.parametrize(
+    ("stock", "leader", "wins"),
+    [
+        ((22, 7, 6), (64, 4, 4), True),  # a far better share of its fits (ToF at 2x the size)
+        ((39, 14, 8, 0.032), (73, 8, 6), False),  # the same, but its bars are not its size
+        ((20, 7, 7), (20, 4, 4), True),  # 1.5 times the clean nodes
+        ((60, 5, 5), (60, 4, 4), False),  # a few more, by neither margin
+        ((22, 7, 4), (64, 4, 4), False),  # no more clean nodes
+    ],
+)
+def test_a_stock_size_replaces_the_estimate_only_clearly(stock, leader, wins):
+    assert replaces(_run(*stock), _run(*leader)) is wins

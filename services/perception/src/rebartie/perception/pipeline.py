@@ -233,7 +233,8 @@ def _detect(
     their diameter differs from the guess by over a quarter, the search runs again at it.
     With no node, or with most fitted candidates rejected, a ladder of stock sizes is
     tried; after a rejected majority, a stock size replaces the estimate only finding
-    clearly more clean nodes.
+    more clean nodes, and clearly: 1.5 times as many, or accepting 3 times the share of its
+    fitted candidates.
     The side the bars bulge toward (the camera's) orients the fits, else the view from the
     origin when the scan is a camera's own frame; T-prev never does, so a wrong
     pre-detection cannot cost nodes.
@@ -270,11 +271,31 @@ def _detect(
     # size replaces the estimate's run only with clearly more nodes seen cleanly (noisy
     # surfaces give many flagged fits at a wrong size)
     best = max(ladder, key=_clean, default=leader)
-    clearly = _clean(best) > LADDER_MARGIN * _clean(leader) and _accepted(best) > _accepted(leader)
-    return best if clearly else leader
+    return best if replaces(best, leader) else leader
+
+
+def replaces(stock: _Detection, leader: _Detection) -> bool:
+    """Whether a stock size's run replaces the estimate's after most of the estimate's
+    fits failed: with more clean and accepted nodes, and clearly so (LADDER_MARGIN times
+    the clean nodes, or SHARE_MARGIN times the share of its fits accepted where the bars
+    it fitted are the size it searched: at 20 mm, 32 mm stereo bars gave 6 false nodes)."""
+    more = _clean(stock) > _clean(leader) and _accepted(stock) > _accepted(leader)
+    fitted = _node_diameter(stock.checked)
+    its_size = fitted is not None and abs(fitted - stock.diameter) <= 0.25 * fitted
+    clearly = _clean(stock) > LADDER_MARGIN * _clean(leader) or (
+        its_size and _acceptance(stock) > SHARE_MARGIN * _acceptance(leader)
+    )
+    return more and clearly
 
 
 LADDER_MARGIN = 1.5  # a stock size must find over this many times the unflagged nodes
+SHARE_MARGIN = 3.0  # or accept this many times the share of its fitted candidates
+
+
+def _acceptance(run: _Detection) -> float:
+    """Share of a run's fitted candidates that were accepted: at a wrong size most fail
+    (a ToF mesh of 16 mm bars searched at 30 mm: 4 of 64; at 12 mm, 7 of 22)."""
+    return _accepted(run) / max(sum(c.fit is not None for c in run.checked), 1)
 
 
 def _clean(run: _Detection) -> int:
