@@ -56,7 +56,20 @@ def submit(store, settings, scan_grid):
 
 
 def final(store, job_id, until):
-    return until(lambda: (job := store.get(job_id)) and job.status.final and job)
+    """The job once it has ended and its end is announced: the runner stores the end, then
+    emits its status event (a busy machine read the events in between)."""
+
+    def ended():
+        job = store.get(job_id)
+        if job is None or not job.status.final:
+            return None
+        announced = any(
+            e["kind"] == "status" and e.get("status") == job.status.value
+            for e in store.events(job_id)
+        )
+        return job if announced else None
+
+    return until(ended)
 
 
 def test_a_job_runs_to_success_with_events_and_a_recording(
