@@ -120,4 +120,4 @@ def test_only_a_sharp_node_on_the_mesh_lines_is_judged_over_its_length_in_view(
     occluders = np.concatenate([_near_bar(x, 400) for x in np.arange(0.01, 0.06, 0.002)])
     hidden = HiddenArms(np.zeros((0, 3)), pitch=0.002, voxel_m=0.002, returns=occluders)
     seen = length_in_view(checked, hidden, reach_m=0.05, noise_m=0.001)
-    assert seen(node.fit, 0) == pytest.approx(share, abs=0.01)
+    assert seen(node.fit)[0] == pytest.approx(share, abs=0.01)

@@ -270,7 +270,7 @@ THIN_SHARE = 0.45  # of the mesh's upper-quartile points for the range: fewer, a
 def reject_thin_nodes(
     nodes: list[CheckedNode],
     spacing: Callable[[float], float],
-    visible: Callable[[CrossingFit, int], float] | None = None,
+    visible: Callable[[CrossingFit], tuple[float, float]] | None = None,
 ) -> list[CheckedNode]:
     """The nodes, with accepted ones whose bars hold far fewer points than bars at their
     range do rejected (`reason` "far fewer points than its range gives").
@@ -280,22 +280,24 @@ def reject_thin_nodes(
     Scaled so, a mesh's real nodes agree within a few times; a few stray returns far out
     in the noise, fitted as two bars, hold a small share of that, however many such
     specks there are (the reference is the upper quartile). With under three nodes
-    nothing is judged. `visible(fit, k)`, where given, is the share of bar k's length the
-    camera's rays reach: a node below the limit is judged again over that share only.
+    nothing is judged. `visible(fit)`, where given, is the share of each bar's length the
+    camera's rays reach: a node below the limit is judged again over those shares only.
     """
 
-    def density(node: CheckedNode, share: Callable[[CrossingFit, int], float]) -> float:
+    def density(node: CheckedNode, shares: tuple[float, float] = (1.0, 1.0)) -> float:
         scale = spacing(float(np.linalg.norm(node.center))) ** 2
-        bars = node.fit.bars
-        return min(bars[k].count * scale / bars[k].radius / share(node.fit, k) for k in (0, 1))
+        return min(
+            bar.count * scale / bar.radius / share
+            for bar, share in zip(node.fit.bars, shares, strict=True)
+        )
 
     return _reject_unlike_the_mesh(
         nodes,
-        lambda node: density(node, lambda fit, k: 1.0),
+        density,
         lambda values: THIN_SHARE * float(np.percentile(values, 75)),
         above=False,
         reason="far fewer points than its range gives",
-        second_look=None if visible is None else (lambda node: density(node, visible)),
+        second_look=None if visible is None else (lambda node: density(node, visible(node.fit))),
     )
 
 

@@ -56,7 +56,7 @@ class RayIndex:
         near = self.tree.query_ball_point(rays, chord)
         return np.array(
             [
-                len(k) >= returns and int(np.sum(self.ranges[k] < r - clearance_m)) >= returns
+                int(np.sum(self.ranges[k] < r - clearance_m)) >= returns
                 for k, r in zip(near, ranges, strict=True)
             ],
             dtype=bool,
@@ -174,7 +174,7 @@ def visible_share(fit: CrossingFit, k: int, reach_m: float, hidden: HiddenArms,
 
 def length_in_view(
     checked: list[CheckedNode], hidden: HiddenArms, reach_m: float, noise_m: float
-) -> Callable[[CrossingFit, int], float]:
+) -> Callable[[CrossingFit], tuple[float, float]]:
     """`visible_share` for the range check, credited only to a node with a bar along the
     mesh line of another accepted node (a far layer's nodes line up with each other, while
     a fit on a wall behind the mesh, its rays stopped by the mesh, stands alone) and with
@@ -183,13 +183,16 @@ def length_in_view(
     side's node comes out a centimetre or two toward the camera, a false node."""
     accepted = [c for c in checked if c.accepted and c.fit is not None]
 
-    def share(fit: CrossingFit, k: int) -> float:
+    def shares(fit: CrossingFit) -> tuple[float, float]:
         roughest = max(bar.residual_m for bar in fit.bars)
         if roughest > SHARP_ENOUGH * max(bar.radius for bar in fit.bars):
-            return 1.0
+            return (1.0, 1.0)
         lines = mesh_lines([c for c in accepted if c.fit is not fit], noise_m)
         if all(matching_line(bar, lines, noise_m) is None for bar in fit.bars):
-            return 1.0
-        return visible_share(fit, k, reach_m, hidden, noise_m)
+            return (1.0, 1.0)
+        return (
+            visible_share(fit, 0, reach_m, hidden, noise_m),
+            visible_share(fit, 1, reach_m, hidden, noise_m),
+        )
 
-    return share
+    return shares

@@ -254,7 +254,7 @@ def _detect(
     if params.bar_diameter_m is not None:
         return runs[0]
     fitted = _node_diameter(runs[0].checked)
-    if fitted is not None and abs(fitted - diameter) > 0.25 * fitted:
+    if fitted is not None and not _same_size(fitted, diameter):
         runs.append(search(fitted))
     leader = max(runs, key=_strength)
     trusted = fitted is not None and estimated  # the scan's own size found nodes
@@ -281,7 +281,7 @@ def replaces(stock: _Detection, leader: _Detection) -> bool:
     it fitted are the size it searched: at 20 mm, 32 mm stereo bars gave 6 false nodes)."""
     more = _clean(stock) > _clean(leader) and _accepted(stock) > _accepted(leader)
     fitted = _node_diameter(stock.checked)
-    its_size = fitted is not None and abs(fitted - stock.diameter) <= 0.25 * fitted
+    its_size = fitted is not None and _same_size(fitted, stock.diameter)
     clearly = _clean(stock) > LADDER_MARGIN * _clean(leader) or (
         its_size and _acceptance(stock) > SHARE_MARGIN * _acceptance(leader)
     )
@@ -290,6 +290,11 @@ def replaces(stock: _Detection, leader: _Detection) -> bool:
 
 LADDER_MARGIN = 1.5  # a stock size must find over this many times the unflagged nodes
 SHARE_MARGIN = 3.0  # or accept this many times the share of its fitted candidates
+
+
+def _same_size(fitted: float, searched: float) -> bool:
+    """Whether bars fitted `fitted` m thick are the size searched for: within a quarter."""
+    return abs(fitted - searched) <= 0.25 * fitted
 
 
 def _acceptance(run: _Detection) -> float:
