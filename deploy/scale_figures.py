@@ -408,28 +408,10 @@ def cpu_tables(by: dict[str, dict], cores: int | None) -> list[str]:
         lines.append(_row(["all containers"] + [f"{t:.1f}" for t in totals]))
         lines.append(_row(["wall s"] + [f"{w:.1f}" for w in walls]))
         if cores:
-            lines.append(
-                _row(
-                    [f"all containers / ({cores} cores x wall)"]
-                    + [f"{100 * t / (cores * w):.0f}%" for t, w in zip(totals, walls, strict=True)]
-                )
-            )
-            lines.append(
-                _row(
-                    [f"whole machine busy / ({cores} cores x wall)"]
-                    + [f"{100 * b / (cores * w):.0f}%" for b, w in zip(busy, walls, strict=True)]
-                )
-            )
+            lines.append(_ceiling_share("all containers", totals, walls, cores))
+            lines.append(_ceiling_share("whole machine busy", busy, walls, cores))
             if any("host_steal_s" in after for _, _, after in found):
-                lines.append(
-                    _row(
-                        [f"stolen by the hypervisor / ({cores} cores x wall)"]
-                        + [
-                            f"{100 * t / (cores * w):.0f}%"
-                            for t, w in zip(steal, walls, strict=True)
-                        ]
-                    )
-                )
+                lines.append(_ceiling_share("stolen by the hypervisor", steal, walls, cores))
         if partial:
             lines.append("(* a container started, restarted or gone meanwhile: its CPU since then)")
     return lines
@@ -453,6 +435,12 @@ def _shares(before: dict, after: dict) -> list[str]:
         f"{d['rx_bytes'] / 1e6:.1f} MB received ({100 * d['rx_bytes'] / received:.0f}%)"
         for name, d in sorted(delta.items())
     ]
+
+
+def _ceiling_share(label: str, seconds: list[float], walls: list[float], cores: int) -> str:
+    """A table row: CPU `seconds` per stack as shares of the ceiling, `cores` x its wall."""
+    shares = [100 * s / (cores * w) for s, w in zip(seconds, walls, strict=True)]
+    return _row([f"{label} / ({cores} cores x wall)"] + [f"{p:.0f}%" for p in shares])
 
 
 def _query_shares(before: dict, after: dict, noun: str = "sampler") -> list[str]:
