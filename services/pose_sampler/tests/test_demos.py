@@ -3,8 +3,9 @@
 A module fixture writes 5 demonstrations of a 45-degree jaw turn (a saddle tie: the jaws
 along one bar) on simulated one-node scans, one of them in a robot's base frame, and
 trains through `rebartie train --demos-dir` with few steps (about 30 s on one core); the
-model must reproduce the turn on scenes it was not taught on. Bad folders are refused with
-their reason, never a traceback.
+model must reproduce the turn on scenes it was not taught on. The folder's tool.json names
+the saddle-tie gun, which the model keeps and judges its clearance with. Bad folders and
+bad tools are refused with their reason, never a traceback.
 """
 
 import json
@@ -63,6 +64,7 @@ def saddle_folder(tmp_path_factory):
         if index == 4:
             to_robot = se3.make_transform(se3.random_rotation(rng), rng.uniform(-1, 1, 3))
         write_demo(folder, f"demo{index}", scene, [turned_pose(scene)], to_robot)
+    (folder / "tool.json").write_text('{"builtin": "saddle-gun"}')
     return folder
 
 
@@ -92,6 +94,7 @@ def test_trained_model_reproduces_the_turn_on_new_scenes(saddle_model):
 
     sampler = load_sampler("node", checkpoint=saddle_model)
     assert sampler.config.train.demos == 5 and sampler.calibration is None
+    assert sampler.tool.name == "saddle-gun"  # the folder's tool.json, kept in the config
     for index in (20, 21):  # scenes the model never saw
         scene = one_node_scene(index)
         node = perceive(scene.points).nodes[0]
@@ -104,6 +107,7 @@ def test_trained_model_reproduces_the_turn_on_new_scenes(saddle_model):
         assert taught.position_mm[0] < 2.0
         assert taught.angle_deg[0] < 5.0, f"scene {index}: {taught.angle_deg[0]:.1f} deg off"
         assert geometry.angle_deg[0] > 40.0  # perception's frame alone misses the habit
+        assert not estimate.collides  # the saddle gun's jaws straddle the bar
 
 
 def test_sampler_lists_and_serves_models_by_name(saddle_model):
@@ -114,11 +118,12 @@ def test_sampler_lists_and_serves_models_by_name(saddle_model):
     service = SampleService(models_dir=saddle_model.parent)
     (listed,) = service.models()
     assert listed["name"] == "saddle" and listed["demonstrations"] == 5
-    assert listed["trained_at"] and listed["taught"]
+    assert listed["trained_at"] and listed["taught"] and listed["tool"] == "saddle-gun"
     scene = one_node_scene(22)
     crop = scene.points[np.linalg.norm(scene.points - scene.nodes[0].center, axis=1) < 0.06]
     request = SampleRequest(job_id="j", model="node", clouds=[crop], checkpoint="saddle")
-    assert service.respond(request).checkpoint == "saddle"
+    reply = service.respond(request)
+    assert reply.checkpoint == "saddle" and reply.tool == "saddle-gun"
     with pytest.raises(ServiceRefusal, match=r"no model 'tied' .* \(models: saddle\)"):
         service.respond(request.model_copy(update={"checkpoint": "tied"}))
 
@@ -190,7 +195,7 @@ def test_plan_with_the_taught_model(saddle_model, tmp_path, capsys):
     scan = write_scan(tmp_path / "new.ply", scene.points)
     assert main(["plan", str(scan), "--model", str(saddle_model), "--json"]) == 0
     plan = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert plan["node_model"] == str(saddle_model)
+    assert plan["node_model"] == str(saddle_model) and plan["tool"] == "saddle-gun"
     (node,) = plan["nodes"]
     pose = se3.pose_to_matrix(
         np.array(node["pose"]["position"]), np.array(node["pose"]["quat_xyzw"])
@@ -198,3 +203,62 @@ def test_plan_with_the_taught_model(saddle_model, tmp_path, capsys):
     assert metrics.score_poses(pose[None], turned_pose(scene)[None]).angle_deg[0] < 5.0
     missing = main(["plan", str(scan), "--model", str(tmp_path / "none")])
     assert missing != 0 and "not a checkpoint folder" in capsys.readouterr().err
+
+
+def test_a_bad_tool_json_refuses_the_folder_naming_file_and_field(saddle_folder, tmp_path, capsys):
+    import shutil
+
+    folder = tmp_path / "demos"
+    shutil.copytree(saddle_folder, folder)
+    (folder / "tool.json").write_text('{"builtin": "saddle-gun", "jaw_width_m": 16}')
+    with pytest.raises(DemoFolderError, match=r"tool\.json: field 'name'"):
+        read_demo_folder(folder)
+    (folder / "tool.json").write_text('{"name": "mine", "jaw_width_m": 16}')
+    with pytest.raises(DemoFolderError, match=r"tool\.json: field 'jaw_width_m': 16.0 m"):
+        read_demo_folder(folder)
+    (folder / "tool.json").write_text('{"name": "mine", "jaw_turn_deg": 90, "jaw_offset_m": 0.03}')
+    demo_set = read_demo_folder(folder)
+    assert demo_set.tool.name == "mine" and len(demo_set.demos) == 5  # not read as poses
+    (folder / "tool.json").write_text("{")
+    argv = ["train", "--model", "node", "--demos-dir", str(folder), "--out", str(tmp_path / "m")]
+    assert main(argv) != 0
+    assert "tool.json: not a readable JSON file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("index", [10, 11, 12])
+def test_saddle_pose_clears_with_the_saddle_gun_where_the_bisector_gun_collides(index):
+    from scipy.spatial import cKDTree
+
+    from rebartie.pose_sampler.clearance import GunClearance, ToolClearance
+    from rebartie.shared.scene.demo_scenarios import scenario_scene
+    from rebartie.shared.tool import BUILT_IN_TOOLS
+
+    demo = scenario_scene("saddle", index)  # development scenes: neither taught nor held out
+    scene = cKDTree(demo.scene.points)
+    saddle = ToolClearance(BUILT_IN_TOOLS["saddle-gun"])
+    bisector = ToolClearance(BUILT_IN_TOOLS["bisector-gun"])
+    assert saddle.clearance_m(scene, demo.pose[None])[0] >= 0.003
+    assert bisector.clearance_m(scene, demo.pose[None])[0] == 0.0  # jaws through the bar
+    assert GunClearance().collides(GunClearance().clearance_m(scene, demo.pose[None]))[0]
+    # the bisector gun's own pose clears with it, not with the saddle gun
+    straight = demo.scene.nodes[0].pose[None]
+    assert bisector.clearance_m(scene, straight)[0] >= 0.003
+    assert saddle.collides(saddle.clearance_m(scene, straight))[0]
+
+
+@pytest.mark.parametrize("index", [10, 11, 12, 13])
+def test_post_blocks_the_straight_gun_and_the_taught_swing_clears_it(index):
+    from scipy.spatial import cKDTree
+
+    from rebartie.pose_sampler.clearance import ToolClearance
+    from rebartie.shared.scene.demo_scenarios import scenario_scene
+    from rebartie.shared.tool import BUILT_IN_TOOLS
+
+    demo = scenario_scene("post", index)
+    scene = cKDTree(demo.scene.points)
+    gun = ToolClearance(BUILT_IN_TOOLS["bisector-gun"])
+    straight = demo.scene.nodes[0].pose
+    quarter = se3.make_transform(se3.so3_exp(np.array([0.0, 0.0, math.pi / 2])), np.zeros(3))
+    for pose in (straight, straight @ quarter):  # either way round, the body cuts the post
+        assert gun.clearance_m(scene, pose[None])[0] == 0.0
+    assert gun.clearance_m(scene, demo.pose[None])[0] >= 0.003

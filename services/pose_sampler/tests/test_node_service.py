@@ -10,10 +10,13 @@ import numpy as np
 from rebartie.pose_sampler.node import SampleService
 from rebartie.pose_sampler.sampler import PoseEstimate
 from rebartie.shared.schemas import SampleRequest
+from rebartie.shared.tool import BUILT_IN_TOOLS, DEFAULT_TOOL
 
 
 class ThreadRecordingSampler:
     """Stands in for a PoseSampler: an identity pose per cloud, and the threads it ran on."""
+
+    tool = BUILT_IN_TOOLS[DEFAULT_TOOL]
 
     def __init__(self) -> None:
         self.threads: list[str] = []

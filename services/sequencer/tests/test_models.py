@@ -32,6 +32,22 @@ def test_models_lists_the_sampler_model_folder(settings, tmp_path):
     (listed,) = response.json()["models"]
     assert listed["name"] == "site-a" and listed["demonstrations"] == 10
     assert listed["taught"] is False  # the committed model keeps the bisector habit
+    assert listed["tool"] == "bisector-gun"  # no tool named: the shipped gun
+
+
+def test_models_name_the_tool_each_model_is_checked_with(settings, tmp_path):
+    from rebartie.pose_sampler.checkpoint import committed_checkpoint
+    from rebartie.shared.tool import BUILT_IN_TOOLS
+
+    folder = tmp_path / "models" / "saddle-site"
+    shutil.copytree(committed_checkpoint("node"), folder)
+    document = json.loads((folder / "config.json").read_text())
+    document["config"]["sampling"]["tool"] = BUILT_IN_TOOLS["saddle-gun"].to_dict()
+    (folder / "config.json").write_text(json.dumps(document))
+    services = InProcessServices(models_dir=str(folder.parent))
+    with client_over(settings, services) as client:
+        (listed,) = client.get("/models").json()["models"]
+    assert listed["name"] == "saddle-site" and listed["tool"] == "saddle-gun"
 
 
 def test_models_of_services_without_a_model_folder_is_empty(settings, scripted):

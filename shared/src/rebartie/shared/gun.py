@@ -32,22 +32,26 @@ JAW_CONTROL_XZ_M = np.array([[0.028, -0.075], [0.060, -0.045], [0.062, 0.065], [
 BODY_SPACING_FACTOR = 3.0  # the body is sampled this much coarser than the jaws
 
 
-def _bezier(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Points `(T, 2)` and unit tangents `(T, 2)` (x, z) of the +x jaw centerline at `t`."""
-    p0, p1, p2, p3 = JAW_CONTROL_XZ_M
+def _bezier(t: np.ndarray, control: np.ndarray = JAW_CONTROL_XZ_M) -> tuple[np.ndarray, np.ndarray]:
+    """Points `(T, 2)` and unit tangents `(T, 2)` (x, z) of the +x jaw centerline at `t`
+    (cubic Bezier curve of the `control (4, 2)` points)."""
+    p0, p1, p2, p3 = control
     s = t[:, None]
     point = (1 - s) ** 3 * p0 + 3 * (1 - s) ** 2 * s * p1 + 3 * (1 - s) * s**2 * p2 + s**3 * p3
     tangent = 3 * (1 - s) ** 2 * (p1 - p0) + 6 * (1 - s) * s * (p2 - p1) + 3 * s**2 * (p3 - p2)
     return point, tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
 
 
-def _stations(spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Centerline points and tangents `(S, 2)` about `spacing` metres apart along the jaw."""
-    fine, _ = _bezier(np.linspace(0.0, 1.0, 512))
+def jaw_stations(
+    spacing: float, control: np.ndarray = JAW_CONTROL_XZ_M
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centerline points and tangents `(S, 2)` (x, z) about `spacing` metres apart along
+    the +x jaw of centerline `control (4, 2)`."""
+    fine, _ = _bezier(np.linspace(0.0, 1.0, 512), control)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
     count = max(2, int(np.ceil(arc[-1] / spacing)) + 1)
     t = np.interp(np.linspace(0.0, arc[-1], count), arc, np.linspace(0.0, 1.0, 512))
-    return _bezier(t)
+    return _bezier(t, control)
 
 
 def _rectangle_outline(width: float, thickness: float, spacing: float) -> np.ndarray:
@@ -69,26 +73,31 @@ def _sweep(outline: np.ndarray, points: np.ndarray, tangents: np.ndarray, side: 
     return np.stack([x, y, z], axis=-1)
 
 
-def jaw_points(spacing_m: float = 0.004) -> np.ndarray:
-    """Surface points `(J, 3)` of both jaws in the gun frame, about `spacing_m` apart."""
-    points, tangents = _stations(spacing_m)
-    outline = _rectangle_outline(JAW_WIDTH_M, JAW_THICKNESS_M, spacing_m)
+def jaw_points(
+    spacing_m: float = 0.004,
+    control: np.ndarray = JAW_CONTROL_XZ_M,
+    width_m: float = JAW_WIDTH_M,
+    thickness_m: float = JAW_THICKNESS_M,
+) -> np.ndarray:
+    """Surface points `(J, 3)` of both jaws in the gun frame, about `spacing_m` apart (the
+    jaws of centerline `control (4, 2)`, `width_m` along y, `thickness_m`)."""
+    points, tangents = jaw_stations(spacing_m, control)
+    outline = _rectangle_outline(width_m, thickness_m, spacing_m)
     return np.concatenate(
         [_sweep(outline, points, tangents, side).reshape(-1, 3) for side in (1.0, -1.0)]
     )
 
 
-def _boxes() -> list[tuple[np.ndarray, np.ndarray]]:
-    """Center `(3,)` and size `(3,)` of the body and the handle, gun frame."""
-    body_center = np.array([0.0, 0.0, BODY_FRONT_Z_M - BODY_SIZE_M[2] / 2])
-    handle_center = np.array(
-        [
-            0.0,
-            -(BODY_SIZE_M[1] + HANDLE_SIZE_M[1]) / 2,
-            BODY_FRONT_Z_M - BODY_SIZE_M[2] + HANDLE_SIZE_M[2] / 2,
-        ]
-    )
-    return [(body_center, BODY_SIZE_M), (handle_center, HANDLE_SIZE_M)]
+def gun_boxes(
+    body: np.ndarray = BODY_SIZE_M,
+    front_z: float = BODY_FRONT_Z_M,
+    handle: np.ndarray = HANDLE_SIZE_M,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Center `(3,)` and size `(3,)` of the `body` box (its front face at `front_z`) and
+    the `handle` box hanging from its rear along -y, gun frame."""
+    body_center = np.array([0.0, 0.0, front_z - body[2] / 2])
+    handle_center = np.array([0.0, -(body[1] + handle[1]) / 2, front_z - body[2] + handle[2] / 2])
+    return [(body_center, np.asarray(body)), (handle_center, np.asarray(handle))]
 
 
 def box_surface_points(center: np.ndarray, size: np.ndarray, spacing: float) -> np.ndarray:
@@ -108,7 +117,7 @@ def box_surface_points(center: np.ndarray, size: np.ndarray, spacing: float) -> 
 
 def body_points(spacing_m: float = 0.01) -> np.ndarray:
     """Surface points `(B, 3)` of the body and handle in the gun frame."""
-    return np.concatenate([box_surface_points(c, s, spacing_m) for c, s in _boxes()])
+    return np.concatenate([box_surface_points(c, s, spacing_m) for c, s in gun_boxes()])
 
 
 def gun_points(spacing_m: float = 0.004) -> np.ndarray:
@@ -133,7 +142,7 @@ def gun_clearance(
 
 def gun_mesh() -> tuple[np.ndarray, np.ndarray]:
     """Vertices `(V, 3)` float64 and triangles `(T, 3)` int64 of the gun, for drawing."""
-    parts = [_jaw_mesh(side) for side in (1.0, -1.0)] + [_box_mesh(c, s) for c, s in _boxes()]
+    parts = [_jaw_mesh(side) for side in (1.0, -1.0)] + [_box_mesh(c, s) for c, s in gun_boxes()]
     vertices, triangles, offset = [], [], 0
     for part_vertices, part_triangles in parts:
         vertices.append(part_vertices)
@@ -144,7 +153,7 @@ def gun_mesh() -> tuple[np.ndarray, np.ndarray]:
 
 def _jaw_mesh(side: float) -> tuple[np.ndarray, np.ndarray]:
     """A closed-sided tube of rectangles along one jaw: vertices `(S*4, 3)`, triangles."""
-    points, tangents = _stations(0.004)
+    points, tangents = jaw_stations(0.004)
     corners = _rectangle_outline(JAW_WIDTH_M, JAW_THICKNESS_M, np.inf)  # the 4 corners
     rings = _sweep(corners, points, tangents, side)
     count, width = rings.shape[:2]

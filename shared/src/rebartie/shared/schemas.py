@@ -377,6 +377,8 @@ class SampleReply(Message):
     poses: list[SampledPose]
     timings_ms: dict[str, NonNegativeFloat] = Field(default_factory=dict)
     checkpoint: str | None = Field(None, pattern=MODEL_NAME_PATTERN)  # the model that answered
+    # the tool the poses' clearance was judged with (`rebartie.shared.tool`)
+    tool: str | None = Field(None, pattern=MODEL_NAME_PATTERN)
 
 
 class ErrorReply(Message):
@@ -391,7 +393,8 @@ class ErrorReply(Message):
 class ModelInfo(BaseModel):
     """One taught node model of a sampler's model folder: its `name` (a job's `model`),
     how many `demonstrations` taught it, when it was trained (`trained_at`, ISO 8601 UTC),
-    the folder of demonstrations (`demos_dir`) and whether it holds a taught habit."""
+    the folder of demonstrations (`demos_dir`), whether it holds a taught habit and the
+    `tool` its gun clearance is judged with (a demonstrations folder's tool.json)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -400,6 +403,7 @@ class ModelInfo(BaseModel):
     trained_at: str | None = None
     demos_dir: str | None = None
     taught: bool = False
+    tool: str = "bisector-gun"
 
 
 class ModelsRequest(Message):

@@ -12,6 +12,7 @@ from e3nn import o3
 
 from rebartie.pose_sampler.diffusion import DiffusionSchedule
 from rebartie.shared import NODE_CROP_RADIUS_M
+from rebartie.shared.tool import ToolGeometry
 
 MODEL_NAMES = ("node", "predetect")
 CONTEXTS = ("crop", "scene")
@@ -131,9 +132,14 @@ class SamplingConfig:
     # a pose relative to its node within this of taught ones takes their mean (the bars'
     # frame is fitted to a fraction of a degree, the model's own turn to a few degrees)
     snap_rad: float = 0.21
+    # the tool the gun's clearance is judged with (`rebartie.shared.tool`, its `to_dict`;
+    # a demonstrations folder's tool.json); None: the shipped bisector-gun check
+    tool: dict | None = None
 
     def __post_init__(self) -> None:
         _positive(self, "n_samples", "views", "n_steps", "step_fraction", "symmetry_order")
+        if self.tool is not None:
+            self.tool = ToolGeometry.from_dict(self.tool, "SamplingConfig.tool").to_dict()
         _positive(self, "agree_m", "agree_rad", "snap_rad")
         self.taught_quats_xyzw = tuple(tuple(float(c) for c in q) for q in self.taught_quats_xyzw)
         if any(

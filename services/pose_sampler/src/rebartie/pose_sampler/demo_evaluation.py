@@ -1,14 +1,17 @@
 """`rebartie eval demos`: models taught by demonstrations against geometry alone.
 
 For each scenario of `rebartie.shared.scene.demo_scenarios` (a saddle tie, an approach
-tilted away from a formwork lip, a gun swung away from a post) the whole pipeline runs on
+tilted away from a formwork lip, a gun swung away from a post beside the node, and from
+one that blocks the straight gun) the whole pipeline runs on
 held-out scenes: pre-detection, perception, and the scenario's model (a checkpoint trained
 by `rebartie train --demos-dir` on the scenario's 10 demonstrations) on perception's node,
 with the scan as its context. Each pose is scored against the demonstrated habit at that
-node: success within 5 mm and 10 degrees (over the node's symmetries); the gun's clearance
-against the scan. Baselines: perception's node frame (geometry alone) and the model's own
-consensus before the bar frame and the taught poses (`model, raw`). Writes
-`reports/demos.md` and one picture per scenario (`reports/demos_<scenario>.png`).
+node: success within 5 mm and 10 degrees (over the node's symmetries); the clearance of
+the model's own tool (its `sampling.tool`, else the bisector gun) against the scan, as
+the signed distance to the tool's solid (`ToolClearance`). Baselines: perception's node
+frame (geometry alone) and the model's own consensus before the bar frame and the taught
+poses (`model, raw`). Writes `reports/demos.md` and one picture per scenario
+(`reports/demos_<scenario>.png`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ class ScenarioResult:
     clearance_mm: dict[str, list[float]] = field(default_factory=dict)
     missed: int = 0
     scenes: int = 0
+    tool: str = "bisector-gun"  # the tool the clearance was judged with
     seconds: list[float] = field(default_factory=list)
     picture: dict | None = None
 
@@ -56,7 +60,7 @@ class ScenarioResult:
 
     def to_dict(self) -> dict:
         """The figures (no picture), for `demos/<scenario>.json`."""
-        keys = ("scenario", "position_mm", "angle_deg", "clearance_mm", "missed", "scenes")
+        keys = ("scenario", "position_mm", "angle_deg", "clearance_mm", "missed", "scenes", "tool")
         return {key: getattr(self, key) for key in keys} | {"seconds": self.seconds}
 
     @classmethod
@@ -73,12 +77,14 @@ def evaluate_scenario(scenario: str, checkpoint: Path, args, predetect) -> Scena
     import time
 
     from rebartie.perception import perceive
-    from rebartie.pose_sampler.clearance import GunClearance
+    from rebartie.pose_sampler.clearance import ToolClearance
     from rebartie.pose_sampler.sampler import load_sampler
     from rebartie.shared.scene.demo_scenarios import TEST_FIRST, scenario_scene
+    from rebartie.shared.tool import tool_from
 
     sampler = load_sampler("node", args.device, checkpoint)
-    gun, result = GunClearance(), ScenarioResult(scenario)
+    tool = tool_from(sampler.config.sampling.tool)
+    gun, result = ToolClearance(tool), ScenarioResult(scenario, tool=tool.name)
     for index in range(TEST_FIRST, TEST_FIRST + args.count):
         demo = scenario_scene(scenario, index)
         points = demo.scene.points
@@ -104,7 +110,7 @@ def evaluate_scenario(scenario: str, checkpoint: Path, args, predetect) -> Scena
             clearance = float(gun.clearance_m(tree, pose[None])[0])
             result.add(method, pose, demo.pose, clearance)
         if result.picture is None:
-            result.picture = {"points": points, "taught": demo.pose, **poses}
+            result.picture = {"points": points, "taught": demo.pose, "tool": tool, **poses}
     return result
 
 
@@ -120,7 +126,7 @@ def summary_rows(results: list[ScenarioResult], min_clearance_mm: float) -> list
                 f"| {result.scenario} | {method} | {100 * result.success(method):.1f}% "
                 f"| {np.median(position):.2f} / {np.max(position):.2f} "
                 f"| {np.median(angle):.1f} / {np.percentile(angle, 90):.1f} / {np.max(angle):.1f} "
-                f"| {100 * result.collision_free(method, min_clearance_mm):.1f}% "
+                f"| {result.tool} | {100 * result.collision_free(method, min_clearance_mm):.1f}% "
                 f"| {np.median(clearance):.1f} / {np.min(clearance):.1f} "
                 f"| {result.scenes - result.missed} / {result.scenes} |"
             )
@@ -129,14 +135,14 @@ def summary_rows(results: list[ScenarioResult], min_clearance_mm: float) -> list
 
 def draw_picture(result: ScenarioResult, path: Path) -> None:
     """The first held-out scene around its node, seen along the node normal and from the
-    side, with the gun at the taught pose (green), the model's (red) and geometry's (grey)."""
+    side, with the model's tool at the taught pose (green), the model's (red) and
+    geometry's (grey)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from rebartie.shared import se3
-    from rebartie.shared.gun import gun_points
 
     picture = result.picture
     if picture is None:
@@ -147,7 +153,7 @@ def draw_picture(result: ScenarioResult, path: Path) -> None:
     to_node[:3, 3] = -to_node[:3, :3] @ taught[:3, 3]
     points = se3.transform_points(to_node, picture["points"])
     points = points[np.linalg.norm(points, axis=1) < 0.3]
-    gun = gun_points(0.006)
+    gun = picture["tool"].surface_points(0.006)
     figure, axes = plt.subplots(1, 2, figsize=(10, 5))
     views = [(0, 1, "along the node normal"), (0, 2, "from the side")]
     for ax, (a, b, title) in zip(axes, views, strict=True):
@@ -170,10 +176,18 @@ NOTES = [
     "",
     "- Nodes perception does not find count as failures of every method; `nodes found` "
     "says how many it found (perception is the same for all three methods).",
-    "- The gun model (`rebartie.shared.gun`) is a bisector tool: its jaws reach round the "
-    "crossing between the bars. Turned onto a bar for a saddle tie they pass through "
-    "that bar, so no saddle-tie pose clears with this gun; a saddle-tie tool's own "
-    "geometry would be needed to judge those.",
+    "- The tool: a demonstrations folder's `tool.json` names the tool the user ties with "
+    "(`rebartie.shared.tool`); the model keeps it in its configuration and checks the "
+    "clearance with it. `saddle` was taught with the built-in `saddle-gun` (the jaws a "
+    "quarter turn from the bisector gun's, opening across the bar the pose's x runs along, "
+    "30 mm beside the crossing bar); with the bisector gun (`rebartie.shared.gun`) no "
+    "saddle-tie pose clears: its jaws pass through the bar. `post` was taught with "
+    "`bisector-gun` named; `tilted` and `obstacle` name no tool (the bisector gun).",
+    "- Clearance here is the signed distance from the scan to the tool's solid "
+    "(`ToolClearance`, the third-nearest point, 0 inside). The sampler's shipped check "
+    "(`GunClearance`: the bisector gun as surface points 6 mm apart on the body), which "
+    "models without a tool still choose with, misses points deep inside the body: "
+    "`obstacle`'s posts read as clear with it where the jaws touch them.",
     "- `model, raw` is the chosen consensus itself: the taught pose it stands for is "
     "recovered by the bar frame and the taught poses; the raw pose's tilt scatters by "
     "several degrees.",
@@ -201,6 +215,7 @@ def goal_lines(results: list[ScenarioResult], min_mm: float) -> list[str]:
 def training_lines(results: list[ScenarioResult], models: Path) -> list[str]:
     """How each scenario's model was trained, from its checkpoint's summary."""
     from rebartie.pose_sampler.checkpoint import read_config
+    from rebartie.shared.tool import tool_from
 
     lines = ["Training (from each checkpoint's `config.json`):", ""]
     for result in results:
@@ -214,6 +229,8 @@ def training_lines(results: list[ScenarioResult], models: Path) -> list[str]:
             f"{summary.get('train_seconds', float('nan')):.0f} s wall "
             f"({summary.get('train_cpu_seconds', float('nan')):.0f} s CPU, "
             f"{summary.get('torch_threads')} torch thread(s), shared 2-core machine); "
+            f"tool `{tool_from(config.sampling.tool).name}`"
+            f"{' (tool.json)' if config.sampling.tool else ' (none named)'}; "
             f"{len(config.sampling.taught_quats_xyzw)} taught poses, "
             f"{config.sampling.n_samples} samples per node."
         )
@@ -238,7 +255,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="models taught by demonstrations against geometry alone (reports/demos.md)",
         description=__doc__.split("\n\n")[1],
     )
-    parser.add_argument("--scenario", default="saddle,tilted,obstacle")
+    parser.add_argument("--scenario", default="saddle,tilted,obstacle,post")
     parser.add_argument(
         "--models", type=Path, default=Path("reports/demos/models"),
         help="folder with one checkpoint folder per scenario",
@@ -296,12 +313,13 @@ def earlier_results(out: Path, done: set[str]) -> list[ScenarioResult]:
 
 def write_report(results: list[ScenarioResult], args) -> None:
     """`demos.md` (the table, how it was made) and a picture per scenario."""
-    from rebartie.pose_sampler.clearance import GunClearance
+    from rebartie.pose_sampler.clearance import ToolClearance
     from rebartie.shared.scene.demo_scenarios import SCENARIOS
+    from rebartie.shared.tool import BUILT_IN_TOOLS, DEFAULT_TOOL
 
     results = sorted(results, key=lambda r: SCENARIOS.index(r.scenario))
     args.out.mkdir(parents=True, exist_ok=True)
-    min_mm = 1000.0 * GunClearance().min_clearance_m
+    min_mm = 1000.0 * ToolClearance(BUILT_IN_TOOLS[DEFAULT_TOOL]).min_clearance_m
     lines = [
         "# Demonstrations that teach what geometry cannot",
         "",
@@ -310,7 +328,8 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "scenario's 10 demonstrations). Held-out scenes 100 onwards, the whole pipeline "
         "(pre-detection, perception, the model with the scan as context). Success: within "
         f"{STRICT_MM:.0f} mm and {STRICT_DEG:.0f} degrees of the demonstrated habit at the "
-        f"node (over its symmetries); collision-free: gun clearance >= {min_mm:.0f} mm. "
+        f"node (over its symmetries); collision-free: the model's tool clears the scan by "
+        f">= {min_mm:.0f} mm. "
         "The demonstrations: `rebartie eval demos --write-demos DEMOS` (NAME.ply + "
         "NAME.json per scene, as a user writes them).",
         "",
@@ -322,7 +341,11 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "- `tilted`: a formwork lip parallel to one bar, 25-40 mm beside the node on the "
         "camera side; the approach tilts 25 to 15 degrees away from it about that bar;",
         "- `obstacle`: a post 40-50 mm across standing 50 mm out of the mesh in one of the "
-        "four gaps between the bars, 60-70 mm off; the gun swings 25 degrees away from it.",
+        "four gaps between the bars, 60-70 mm off; the gun swings 25 degrees away from it "
+        "(the straight gun mostly clears this post too);",
+        "- `post`: a post 40-50 mm across nearer the node, its axis 40-45 mm off in a gap, "
+        "from 30 to 100 mm in front of the mesh: the straight gun's body cuts through it; "
+        "the gun swings 25 degrees away from it, the jaws turned across it.",
         "",
         "Methods: `model` is the pipeline's pose: the model's consensus expressed in the "
         "node's bar frame (perception's frame refined on the crop's bars), snapped onto the "
@@ -331,9 +354,9 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "center; `perception frame` geometry alone (normal and bisector).",
         "",
         "| scenario | method | success 5 mm / 10 deg | position mm median / max "
-        "| angle deg median / p90 / max | collision-free | clearance mm median / min "
+        "| angle deg median / p90 / max | tool | collision-free | clearance mm median / min "
         "| nodes found |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         *summary_rows(results, min_mm),
         "",
     ]

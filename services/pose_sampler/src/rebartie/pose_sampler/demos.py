@@ -11,6 +11,11 @@ when `camera_to_robot` (the scan frame's pose in the robot frame, any form
 `rebartie.shared.calibration` reads: a 4x4 matrix or position + quat_xyzw) is given, as a
 robot records them. A pose's z is the gun's approach, its origin the tying point.
 
+An optional `tool.json` describes the tool the user ties with (`rebartie.shared.tool`: a
+built-in such as `{"builtin": "saddle-gun"}`, or its body, handle and jaws): the model
+keeps it in its configuration and judges the gun's clearance with it. Without one the
+model checks with the shipped bisector gun.
+
 Every pose is checked against its scan: it must lie on the scan's points (not in the air)
 and two crossing bars must fit near it; their bar frame gives what the pose teaches
 relative to the node (`taught`). A folder with fewer than MIN_DEMOS demonstrations, a
@@ -35,6 +40,7 @@ from rebartie.shared.calibration import CalibrationError, camera_to_robot_from
 from rebartie.shared.errors import RebartieError, ScanError
 from rebartie.shared.scan_io import SCAN_EXTENSIONS, read_scan
 from rebartie.shared.scan_io.units import UnitsError, resolve_units, to_metres
+from rebartie.shared.tool import TOOL_FILE, ToolError, ToolGeometry, read_tool_file
 
 MIN_DEMOS = 3
 DEMO_STEPS = 400  # from the committed node model: about 5 minutes on one core (README)
@@ -48,12 +54,13 @@ class DemoFolderError(RebartieError, ValueError):
 @dataclass(frozen=True)
 class DemoSet:
     """The demonstrations of a folder (`demos`, one per pose), their `names`
-    (`NAME#i`), and each pose's rotation relative to its node's bar frame
-    (`relatives (T, 3, 3)`)."""
+    (`NAME#i`), each pose's rotation relative to its node's bar frame
+    (`relatives (T, 3, 3)`) and the folder's `tool` (None without a tool.json)."""
 
     demos: list[Demonstration]
     names: list[str]
     relatives: np.ndarray
+    tool: ToolGeometry | None = None
 
 
 def read_demo_folder(folder: str | Path) -> DemoSet:
@@ -61,6 +68,7 @@ def read_demo_folder(folder: str | Path) -> DemoSet:
     folder = Path(folder)
     if not folder.is_dir():
         raise DemoFolderError(f"{folder}: no such folder of demonstrations")
+    tool = folder_tool(folder)
     pairs = demo_pairs(folder)
     demos, names, relatives = [], [], []
     for stem, (scan_path, poses_path) in sorted(pairs.items()):
@@ -76,7 +84,19 @@ def read_demo_folder(folder: str | Path) -> DemoSet:
             f"{folder}: {len(demos)} demonstrated pose(s) in {len(pairs)} scan(s); "
             f"at least {MIN_DEMOS} are needed (5-10 teach a habit well)"
         )
-    return DemoSet(demos, names, np.stack(relatives))
+    return DemoSet(demos, names, np.stack(relatives), tool)
+
+
+def folder_tool(folder: Path) -> ToolGeometry | None:
+    """The tool of the folder's tool.json (None without one); DemoFolderError naming the
+    file and the field when it cannot be used."""
+    path = folder / TOOL_FILE
+    if not path.exists():
+        return None
+    try:
+        return read_tool_file(path)
+    except ToolError as error:
+        raise DemoFolderError(str(error)) from None
 
 
 def taught_config(
@@ -88,7 +108,8 @@ def taught_config(
 ):
     """The node model's configuration for a demonstration set: the scan within
     `context_m` of each node (default: the node crop's radius) as its context, the
-    demonstrated poses relative to their bars as its taught habit."""
+    demonstrated poses relative to their bars as its taught habit, the folder's tool as
+    the one its clearance is judged with."""
     from rebartie.pose_sampler.configuration import default_config
 
     config = default_config("node")
@@ -97,8 +118,9 @@ def taught_config(
     quats = tuple(tuple(se3.matrix_to_quat(r).tolist()) for r in demo_set.relatives)
     # 8 samples over 4 views: the chosen pose is the best-agreeing one that lands on a
     # taught pose, and a few samples in ten land on another turn
+    tool = None if demo_set.tool is None else demo_set.tool.to_dict()
     config.sampling = dataclasses.replace(
-        config.sampling, taught_quats_xyzw=quats, n_samples=8, views=4
+        config.sampling, taught_quats_xyzw=quats, n_samples=8, views=4, tool=tool
     )
     changes = {"seed": seed, "demos": len(demo_set.demos), "demos_dir": folder}
     changes |= {"init_from": "node", "learning_rate": 3e-3}
@@ -115,7 +137,7 @@ def demo_pairs(folder: Path) -> dict[str, tuple[Path, Path]]:
         if path.suffix.lower() in SCAN_EXTENSIONS:
             scans.setdefault(path.stem, []).append(path)
     pairs = {}
-    for poses in sorted(folder.glob("*.json")):
+    for poses in sorted(p for p in folder.glob("*.json") if p.name != TOOL_FILE):
         found = scans.get(poses.stem, [])
         if not found:
             formats = "|".join(e[1:] for e in SCAN_EXTENSIONS)

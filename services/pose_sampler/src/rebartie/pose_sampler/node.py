@@ -132,6 +132,7 @@ class SampleService:
     def models(self) -> list[dict]:
         """The taught models of the model folder: name, demonstrations, training date."""
         from rebartie.pose_sampler.checkpoint import CheckpointError, read_config
+        from rebartie.shared.tool import tool_from
 
         found = []
         for folder in sorted(self.models_dir.glob("*/config.json")):
@@ -146,6 +147,7 @@ class SampleService:
                     "trained_at": summary.get("trained_at"),
                     "demos_dir": config.train.demos_dir,
                     "taught": bool(config.sampling.taught_quats_xyzw),
+                    "tool": tool_from(config.sampling.tool).name,
                 }
             )
         return found
@@ -184,6 +186,7 @@ class SampleService:
             poses=[sampled_pose(estimate) for estimate in estimates],
             timings_ms={"sample": (time.perf_counter() - start) * 1e3},
             checkpoint=request.checkpoint,
+            tool=sampler.tool.name,
         )
 
 

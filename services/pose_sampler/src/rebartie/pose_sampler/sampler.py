@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from rebartie.pose_sampler.bar_refinement import refine_on_bars
 from rebartie.pose_sampler.checkpoint import committed_checkpoint, load_checkpoint
-from rebartie.pose_sampler.clearance import GunClearance
+from rebartie.pose_sampler.clearance import clearance_for
 from rebartie.pose_sampler.confidence import (
     CALIBRATION_FILE,
     ConfidenceCalibration,
@@ -59,6 +59,7 @@ from rebartie.pose_sampler.review import (
 from rebartie.pose_sampler.score_model import ScoreModel
 from rebartie.pose_sampler.taught import relative_rotation, snap_to_taught, taught_rotations
 from rebartie.shared import se3
+from rebartie.shared.tool import ToolGeometry, tool_from
 
 MIN_CONTEXT_POINTS = 10  # fewer scene points round a node: the model sees its crop
 
@@ -143,7 +144,12 @@ class PoseSampler:
         self.config = config
         self.calibration = calibration
         self.dtype = next(model.parameters()).dtype
-        self.clearance = GunClearance()
+        self.clearance = clearance_for(config.sampling.tool)  # the model's tool
+
+    @property
+    def tool(self) -> ToolGeometry:
+        """The tool the gun's clearance is judged with (the bisector gun unless taught)."""
+        return tool_from(self.config.sampling.tool)
 
     @property
     def name(self) -> str:

@@ -224,7 +224,10 @@ def merge_replies(
         poses.extend(reply.poses)
         for name, ms in reply.timings_ms.items():
             timings[name] = max(timings.get(name, 0.0), ms)
-    return SampleReply(job_id=request.job_id, model=request.model, poses=poses, timings_ms=timings)
+    tool = replies[0].tool if replies else None
+    return SampleReply(
+        job_id=request.job_id, model=request.model, poses=poses, timings_ms=timings, tool=tool
+    )
 
 
 def _lost(error: BusError, elapsed_s: float, timeout_s: float) -> bool:

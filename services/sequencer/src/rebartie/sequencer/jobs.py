@@ -177,3 +177,5 @@ class JobResult(BaseModel):
     scan_points: int
     units: UnitsAssumed | None = None
     node_model: str = "node"  # the node model that gave the poses: "node" or a taught one
+    # the tool the poses' clearance was judged with (None: a sampler that did not say)
+    tool: str | None = Field(None, exclude_if=lambda value: value is None)

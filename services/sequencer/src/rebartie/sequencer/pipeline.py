@@ -188,7 +188,9 @@ def plan_job(
     poses = run.sample(perception, scan)
     result = run.stage(
         "result",
-        lambda: assemble_result(perception, poses, t_prev, params, len(scan.points), scan.units),
+        lambda: assemble_result(
+            perception, poses, t_prev, params, len(scan.points), scan.units, run.tool
+        ),
     )
     run.observer.planned(result)
     run.timings.stages_ms["total"] = (time.perf_counter() - start) * 1e3
@@ -205,6 +207,7 @@ class _JobRun:
         self.observer: PipelineObserver = observer
         self.should_stop: Callable[[], bool] = should_stop
         self.timings = JobTimings()
+        self.tool: str | None = None  # the tool the sampler judged the clearance with
 
     def fail(
         self,
@@ -323,6 +326,7 @@ class _JobRun:
             message = f"pose_sampler gave {len(poses)} poses for {len(crops)} node crops"
             raise self.fail("bad_reply", message, "sampling", "pose_sampler")
         self.observer.sampled(perception, poses)
+        self.tool = reply.tool
         return poses
 
     def _sample_batches(self, perception: PerceptionReply, scene: np.ndarray) -> SampleReply:
@@ -349,7 +353,9 @@ class _JobRun:
             poses.extend(reply.poses)
             for name, ms in reply.timings_ms.items():
                 timings[name] = timings.get(name, 0.0) + ms
-        return SampleReply(job_id=self.job_id, model="node", poses=poses, timings_ms=timings)
+        return SampleReply(
+            job_id=self.job_id, model="node", poses=poses, timings_ms=timings, tool=reply.tool
+        )
 
 
 def assemble_result(
@@ -359,9 +365,10 @@ def assemble_result(
     params: JobParams,
     scan_points: int,
     units: ScanUnits | None = None,
+    tool: str | None = None,
 ) -> JobResult:
-    """The job result: nodes in tying order, moved to the robot frame if asked, and the
-    unit the scan was read in."""
+    """The job result: nodes in tying order, moved to the robot frame if asked, the unit
+    the scan was read in and the `tool` the sampler judged the clearance with."""
     to_output = np.eye(4) if params.camera_to_robot is None else params.camera_to_robot.to_matrix()
     centers = transform_points(to_output, np.array([n.center for n in perception.nodes]))
     frames = to_output @ np.stack([n.frame.to_matrix() for n in perception.nodes])
@@ -396,6 +403,7 @@ def assemble_result(
         scan_points=scan_points,
         units=None if units is None else UnitsAssumed(**units.to_dict()),
         node_model=params.model or "node",
+        tool=tool,
     )
 
 

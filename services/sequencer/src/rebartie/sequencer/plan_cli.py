@@ -111,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
             "scan_frame_id": scan.frame_id,
             "t_prev_source": result.t_prev_source,
             "node_model": str(args.model) if args.model is not None else "node",
+            "tool": result.tool,
             "units": None if result.units is None else result.units.model_dump(mode="json"),
             "timings_ms": {name: round(ms, 1) for name, ms in timings.stages_ms.items()},
         }

@@ -333,7 +333,8 @@ def _summary(result: JobResult) -> str:
     """The result as a markdown table (frame, index, center, pose)."""
     lines = [
         f"**{len(result.nodes)} nodes**, poses in the {result.frame_id} frame, "
-        f"path {result.path_length_m:.3f} m, node model `{result.node_model}`",
+        f"path {result.path_length_m:.3f} m, node model `{result.node_model}`"
+        + (f", tool `{result.tool}`" if result.tool else ""),
         "",
         "| # | center (m) | position (m) | quat xyzw | confidence | review |",
         "|---|---|---|---|---|---|",

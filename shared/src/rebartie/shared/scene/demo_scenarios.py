@@ -13,11 +13,17 @@ scenes 0-9, held-out test scenes 100 onwards (`test_scene`).
   down to 15 degrees at 40 mm;
 - `obstacle`: a post (a conduit or tie-rod stub, 40-50 mm across, 50 mm long) standing out
   of the mesh towards the camera in one of the four gaps between the bars, 60-70 mm from the node:
-  the gun swings its body 25 degrees away from it, about the other bisector.
+  the gun swings its body 25 degrees away from it, about the other bisector (the straight
+  gun clears this post too: the habit is one geometry does not show, not one it needs);
+- `post`: a post 40-50 mm across nearer the node, its axis 40-45 mm off in a gap, from
+  30 to 100 mm in front of the mesh: the straight gun's body (from 75 mm in front of the
+  tying point) cuts through it, so the demonstrator swings the gun 25 degrees away from
+  it, the jaws turned across the post (on the post's side they would graze it).
 
 `write_demo_folder` writes a scenario's demonstrations as the user's own would be
 (`NAME.ply` + `NAME.json` with `poses`, every third one in a robot's base frame with its
-`camera_to_robot`), for `rebartie train --demos-dir`.
+`camera_to_robot`), with a `tool.json` naming the scenario's tool (`TOOLS`), for
+`rebartie train --demos-dir`.
 """
 
 from __future__ import annotations
@@ -36,10 +42,13 @@ from rebartie.shared.scene.obstacles import Obstacle
 from rebartie.shared.scene.simulate import Scene, generate_scene
 from rebartie.shared.scene.spec import SceneSpecError
 from rebartie.shared.scene.suites import draw_suite_spec, suite_definition
+from rebartie.shared.tool import TOOL_FILE
 
-SCENARIOS = ("saddle", "tilted", "obstacle")
+SCENARIOS = ("saddle", "tilted", "obstacle", "post")
 DEMO_COUNT = 10
 TEST_FIRST = 100  # held-out scenes start here
+# the tool a scenario's demonstrator ties with (its folder's tool.json; none: the default)
+TOOLS = {"saddle": "saddle-gun", "post": "bisector-gun"}
 # mesh frame: x right, y the normal away from the camera, z up; the camera side is -y
 SIDES = {"right": np.array([1.0, 0.0, 0.0]), "left": np.array([-1.0, 0.0, 0.0]),
          "above": np.array([0.0, 0.0, 1.0]), "below": np.array([0.0, 0.0, -1.0])}  # fmt: skip
@@ -68,6 +77,8 @@ def scenario_scene(scenario: str, index: int) -> DemoScene:
     scene = generate_scene(spec, placed)
     node = scene.nodes[0]
     relative = _lean_in_pose_frame(node.pose, scene.mesh_pose, lean)
+    if scenario == "post":
+        relative = relative @ _jaws_across(node.pose, scene.mesh_pose, lean[1])
     pose = node.pose.copy()
     pose[:3, :3] = node.pose[:3, :3] @ relative
     return DemoScene(scene, pose, relative, habit)
@@ -89,9 +100,10 @@ def _habit(scenario: str, spec, rng: np.random.Generator):
             (f"approach tilted {degrees:.0f} deg away from a lip {gap * 1000:.0f} mm {side}"),
         )
     diagonal = _gap_direction(side)
-    gap = float(rng.uniform(0.06, 0.07))
+    near = scenario == "post"
+    gap = float(rng.uniform(0.04, 0.045) if near else rng.uniform(0.06, 0.07))
     width = float(rng.uniform(0.04, 0.05))
-    post = _post(diagonal, gap, width)
+    post = _post(diagonal, gap, width, front=-0.1 if near else -0.08)
     return (
         (post,),
         ("tilt", diagonal, math.radians(25.0)),
@@ -116,11 +128,11 @@ def _wall(toward: np.ndarray, gap: float, spec) -> Obstacle:
     return Obstacle("box", "front", False, se3.make_transform(np.eye(3), center), size)
 
 
-def _post(direction: np.ndarray, gap: float, width: float) -> Obstacle:
+def _post(direction: np.ndarray, gap: float, width: float, front: float) -> Obstacle:
     """A post (mesh frame) along the normal, on the camera side, its axis `gap` from the
-    node along the gap `direction`, from 30 mm to 80 mm in front of the mesh (the camera
+    node along the gap `direction`, from 30 mm to `-front` in front of the mesh (the camera
     sees its cap within about 10 cm of the node)."""
-    front, back = -0.08, -0.03
+    back = -0.03
     center = direction * gap + np.array([0.0, (front + back) / 2, 0.0])
     pose = se3.make_transform(
         se3.frame_from_axes(np.array([0.0, 1.0, 0.0]), np.array([1.0, 0, 0])), center
@@ -142,11 +154,22 @@ def _lean_in_pose_frame(pose: np.ndarray, mesh_pose: np.ndarray, lean) -> np.nda
     return se3.so3_exp(axis / np.linalg.norm(axis) * angle)
 
 
+def _jaws_across(pose: np.ndarray, mesh_pose: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    """A quarter turn `(3, 3)` about the approach where the post (`toward`, mesh frame)
+    lies along the pose's x, the jaws' plane; else the identity."""
+    toward_local = pose[:3, :3].T @ (mesh_pose[:3, :3] @ toward)
+    if abs(toward_local[0]) <= abs(toward_local[1]):
+        return np.eye(3)
+    return se3.so3_exp(np.array([0.0, 0.0, math.pi / 2]))
+
+
 def write_demo_folder(scenario: str, out_dir: str | Path, count: int = DEMO_COUNT) -> list[Path]:
     """Write the first `count` demonstrations of `scenario` to `out_dir` as a user's
     demonstrations folder (`NAME.ply` + `NAME.json`); returns the JSON paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if scenario in TOOLS:
+        (out / TOOL_FILE).write_text(json.dumps({"builtin": TOOLS[scenario]}) + "\n")
     written = []
     for index in range(count):
         demo = scenario_scene(scenario, index)
