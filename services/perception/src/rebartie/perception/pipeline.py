@@ -23,6 +23,7 @@ from rebartie.perception.clustering import (
     reference_counts,
 )
 from rebartie.perception.crops import voxel_crops
+from rebartie.perception.curls import reject_curled_nodes
 from rebartie.perception.diagnosis import diagnose
 from rebartie.perception.frames import node_frame, ordering_frame
 from rebartie.perception.intake import Intake, take_in
@@ -381,6 +382,7 @@ def _detect_at(
             reach = params.fit_radius_factor * diameter  # the fits' window
             visible = None if hidden is None else length_in_view(checked, hidden, reach, noise)
             checked = reject_thin_nodes(checked, spacing, visible)
+        checked = reject_curled_nodes(checked, scan.cloud, scan.tree)
     return _Detection(diameter, filtered, checked, away)
 
 
