@@ -262,3 +262,15 @@ def test_post_blocks_the_straight_gun_and_the_taught_swing_clears_it(index):
     for pose in (straight, straight @ quarter):  # either way round, the body cuts the post
         assert gun.clearance_m(scene, pose[None])[0] == 0.0
     assert gun.clearance_m(scene, demo.pose[None])[0] >= 0.003
+
+
+def test_samples_option_sets_the_taught_models_sampling(saddle_folder, tmp_path, capsys):
+    from rebartie.pose_sampler.demos import taught_config
+
+    config = taught_config(read_demo_folder(saddle_folder), steps=1, samples=16)
+    assert config.sampling.n_samples == 16 and config.sampling.tool["name"] == "saddle-gun"
+    argv = ["train", "--model", "node", "--out", str(tmp_path / "m"), "--samples"]
+    assert main([*argv, "100", "--demos-dir", str(saddle_folder)]) != 0
+    assert "--samples must be 1-64, got 100" in capsys.readouterr().err
+    assert main([*argv, "16"]) != 0  # a suite's model: no taught sampling to set
+    assert "use --demos-dir" in capsys.readouterr().err

@@ -11,8 +11,9 @@ by `jaw_turn_deg` about z. Built in:
 - `bisector-gun`: `rebartie.shared.gun`, the jaws in the x-z plane: with x on the bars'
   bisector they reach round the crossing between the bars;
 - `saddle-gun`: the same body and jaws turned a quarter turn, so they open across the bar
-  the pose's x runs along, and moved 30 mm along x, beside the bar that crosses it: a
-  saddle tie's jaws straddle one bar next to the crossing.
+  the pose's x runs along, and moved 30 mm along -x, beside the bar that crosses it: a
+  saddle tie's jaws straddle one bar next to the crossing (their 16 mm width from 22 to
+  38 mm off the crossing bar's axis: 6 mm of air beside a 32 mm bar).
 
 `read_tool_file` reads a demonstrations folder's `tool.json`: `{"builtin": "saddle-gun"}`,
 or a description, starting from a built-in's values where `builtin` is given:

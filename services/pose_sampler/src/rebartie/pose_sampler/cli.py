@@ -38,6 +38,12 @@ def register_train(subparsers: argparse._SubParsersAction) -> None:
         help="with --demos-dir: the scan within this radius of a node is what the model sees "
         "(default 0.06, the node crop; larger where what makes the habit stands farther off)",
     )
+    parser.add_argument(
+        "--samples",
+        type=int,
+        help="with --demos-dir: samples the taught model draws per node (default 8; more "
+        "where it must tell which side a habit goes to from what stands beside the node)",
+    )
     parser.add_argument("--demos", type=int, help="number of suite demonstrations (default 10)")
     parser.add_argument("--steps", type=int, help="optimiser steps (default: the model's config)")
     parser.add_argument("--seed", type=int, default=0)
@@ -59,6 +65,8 @@ def run_train(args: argparse.Namespace) -> int:
             raise RebartieError("--demos-dir replaces --suite and --demos: give one or the other")
         config, demos = _folder_demonstrations(args)
     else:
+        if args.samples is not None or args.context_m is not None:
+            raise RebartieError("--samples and --context-m set a taught model: use --demos-dir")
         config = default_config(args.model)
         changes = {"seed": args.seed}
         for key in ("suite", "demos", "steps"):
@@ -82,5 +90,9 @@ def _folder_demonstrations(args: argparse.Namespace):
     demo_set = read_demo_folder(args.demos_dir)
     if args.context_m is not None and not 0.02 <= args.context_m <= 0.3:
         raise RebartieError(f"--context-m must be 0.02-0.3 m, got {args.context_m}")
-    config = taught_config(demo_set, args.steps, args.seed, str(args.demos_dir), args.context_m)
+    if args.samples is not None and not 1 <= args.samples <= 64:
+        raise RebartieError(f"--samples must be 1-64, got {args.samples}")
+    config = taught_config(
+        demo_set, args.steps, args.seed, str(args.demos_dir), args.context_m, args.samples
+    )
     return config, demo_set.demos

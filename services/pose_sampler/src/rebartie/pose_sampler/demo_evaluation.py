@@ -85,7 +85,8 @@ def evaluate_scenario(scenario: str, checkpoint: Path, args, predetect) -> Scena
     sampler = load_sampler("node", args.device, checkpoint)
     tool = tool_from(sampler.config.sampling.tool)
     gun, result = ToolClearance(tool), ScenarioResult(scenario, tool=tool.name)
-    for index in range(TEST_FIRST, TEST_FIRST + args.count):
+    first = TEST_FIRST if args.first is None else args.first
+    for index in range(first, first + args.count):
         demo = scenario_scene(scenario, index)
         points = demo.scene.points
         result.scenes += 1
@@ -188,6 +189,14 @@ NOTES = [
     "(`GunClearance`: the bisector gun as surface points 6 mm apart on the body), which "
     "models without a tool still choose with, misses points deep inside the body: "
     "`obstacle`'s posts read as clear with it where the jaws touch them.",
+    "- `post` blocks the straight gun: on the development scenes 10-49 the geometric "
+    "pose's gun cuts the post on 40 of 40, either way round about the approach, and the "
+    "taught pose clears on 40 of 40 (median 12.4 mm, least 3.9 mm), both with the "
+    "bisector gun's solid (`ToolClearance`). Its parameters were chosen on those scenes: "
+    "the scan within 0.12 m as context (scenes 10-29: 0.10 m 75%, 0.12 m 85%, 0.15 m 80% "
+    "within 5 mm and 10 degrees; within 0.10 m the model sees almost none of the post) and "
+    "16 samples per node (scenes 10-49: 8 samples 75%, 16 samples 90%); the misses take "
+    "the swing towards the wrong gap (35 degrees off).",
     "- `model, raw` is the chosen consensus itself: the taught pose it stands for is "
     "recovered by the bar frame and the taught poses; the raw pose's tilt scatters by "
     "several degrees.",
@@ -215,15 +224,19 @@ def goal_lines(results: list[ScenarioResult], min_mm: float) -> list[str]:
 def training_lines(results: list[ScenarioResult], models: Path) -> list[str]:
     """How each scenario's model was trained, from its checkpoint's summary."""
     from rebartie.pose_sampler.checkpoint import read_config
+    from rebartie.pose_sampler.demos import TAUGHT_SAMPLES
     from rebartie.shared.tool import tool_from
 
     lines = ["Training (from each checkpoint's `config.json`):", ""]
     for result in results:
         config, summary = read_config(models / result.scenario)
         context = config.data.crop_radius_m
+        samples = config.sampling.n_samples
+        option = "" if samples == TAUGHT_SAMPLES else f" --samples {samples}"
         lines.append(
             f"- `{result.scenario}`: `rebartie train --model node --demos-dir "
-            f"DEMOS/{result.scenario} --context-m {context:g} --steps {config.train.steps}`, "
+            f"DEMOS/{result.scenario} --context-m {context:g}{option} "
+            f"--steps {config.train.steps}`, "
             f"{summary.get('demos')} "
             f"demonstrations, {config.train.steps} steps from the committed node model, "
             f"{summary.get('train_seconds', float('nan')):.0f} s wall "
@@ -261,6 +274,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="folder with one checkpoint folder per scenario",
     )  # fmt: skip
     parser.add_argument("--count", type=int, default=40, help="held-out scenes per scenario")
+    parser.add_argument(
+        "--first", type=int,
+        help="first scene (default 100, the held-out ones; 10-49 to choose parameters on)",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=Path("reports"))
@@ -320,12 +337,14 @@ def write_report(results: list[ScenarioResult], args) -> None:
     results = sorted(results, key=lambda r: SCENARIOS.index(r.scenario))
     args.out.mkdir(parents=True, exist_ok=True)
     min_mm = 1000.0 * ToolClearance(BUILT_IN_TOOLS[DEFAULT_TOOL]).min_clearance_m
+    first_option = "" if args.first is None else f" --first {args.first}"
+    scenes = "Held-out scenes 100 onwards" if args.first is None else f"Scenes {args.first} on"
     lines = [
         "# Demonstrations that teach what geometry cannot",
         "",
-        f"`rebartie eval demos --count {args.count} --seed {args.seed}` (models in "
-        f"`{args.models}`, trained by `rebartie train --model node --demos-dir` on each "
-        "scenario's 10 demonstrations). Held-out scenes 100 onwards, the whole pipeline "
+        f"`rebartie eval demos --count {args.count} --seed {args.seed}{first_option}` (models "
+        f"in `{args.models}`, trained by `rebartie train --model node --demos-dir` on each "
+        f"scenario's 10 demonstrations). {scenes}, the whole pipeline "
         "(pre-detection, perception, the model with the scan as context). Success: within "
         f"{STRICT_MM:.0f} mm and {STRICT_DEG:.0f} degrees of the demonstrated habit at the "
         f"node (over its symmetries); collision-free: the model's tool clears the scan by "

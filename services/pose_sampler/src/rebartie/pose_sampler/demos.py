@@ -44,6 +44,7 @@ from rebartie.shared.tool import TOOL_FILE, ToolError, ToolGeometry, read_tool_f
 
 MIN_DEMOS = 3
 DEMO_STEPS = 400  # from the committed node model: about 5 minutes on one core (README)
+TAUGHT_SAMPLES = 8
 MAX_POSE_GAP_M = 0.02  # a tying point this far from every scan point is not on a bar
 
 
@@ -105,11 +106,12 @@ def taught_config(
     seed: int = 0,
     folder: str = "",
     context_m: float | None = None,
+    samples: int | None = None,
 ):
     """The node model's configuration for a demonstration set: the scan within
-    `context_m` of each node (default: the node crop's radius) as its context, the
-    demonstrated poses relative to their bars as its taught habit, the folder's tool as
-    the one its clearance is judged with."""
+    `context_m` of each node (default: the node crop's radius) as its context, `samples`
+    per node (default TAUGHT_SAMPLES), the demonstrated poses relative to their bars as
+    its taught habit, the folder's tool as the one its clearance is judged with."""
     from rebartie.pose_sampler.configuration import default_config
 
     config = default_config("node")
@@ -120,7 +122,11 @@ def taught_config(
     # taught pose, and a few samples in ten land on another turn
     tool = None if demo_set.tool is None else demo_set.tool.to_dict()
     config.sampling = dataclasses.replace(
-        config.sampling, taught_quats_xyzw=quats, n_samples=8, views=4, tool=tool
+        config.sampling,
+        taught_quats_xyzw=quats,
+        n_samples=TAUGHT_SAMPLES if samples is None else samples,
+        views=4,
+        tool=tool,
     )
     changes = {"seed": seed, "demos": len(demo_set.demos), "demos_dir": folder}
     changes |= {"init_from": "node", "learning_rate": 3e-3}
