@@ -188,7 +188,12 @@ NOTES = [
     "(`ToolClearance`, the third-nearest point, 0 inside). The sampler's shipped check "
     "(`GunClearance`: the bisector gun as surface points 6 mm apart on the body), which "
     "models without a tool still choose with, misses points deep inside the body: "
-    "`obstacle`'s posts read as clear with it where the jaws touch them.",
+    "`obstacle`'s posts read as clear with it where the jaws touch them. Measured with the "
+    "solid, the demonstrated habit itself does not always clear: on the development scenes "
+    "10-49 the taught pose clears on 34 of 40 `tilted` scenes (the lip at 25-40 mm) and 31 "
+    "of 40 `obstacle` scenes (the jaws graze the post), against 40 of 40 with the shipped "
+    "check for `obstacle` and 36 of 40 for `tilted`; a model that reproduces the habit "
+    "inherits those contacts.",
     "- `post` blocks the straight gun: on the development scenes 10-49 the geometric "
     "pose's gun cuts the post on 40 of 40, either way round about the approach, and the "
     "taught pose clears on 40 of 40 (median 12.4 mm, least 3.9 mm), both with the "
