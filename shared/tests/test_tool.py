@@ -90,3 +90,15 @@ def test_tool_json_refused_with_its_reason(tmp_path, document, reason):
     with pytest.raises(ToolError, match=reason) as refusal:
         read_tool_file(path)
     assert str(refusal.value).startswith(str(path))
+
+
+def test_clearance_is_the_third_nearest_signed_distance_floored_at_zero():
+    tool = BUILT_IN_TOOLS["bisector-gun"]
+    tying_point_side = np.array([[0.0, 0.0, -0.065], [0.0, 0.0, -0.06], [0.0, 0.0, -0.055]])
+    np.testing.assert_allclose(tool.clearance_m(tying_point_side), 0.02)  # 10, 15, 20 mm
+    in_body = np.array([[0.0, 0.0, -0.175]] * 2)  # two stray returns inside do not collide
+    np.testing.assert_allclose(tool.clearance_m(np.concatenate([in_body, tying_point_side])), 0.01)
+    assert tool.clearance_m(np.concatenate([in_body] * 2)) == 0.0  # inside: 0, not negative
+    assert tool.clearance_m(in_body) == float("inf")  # fewer points than the rank
+    with pytest.raises(ValueError, match="rank: at least 1, got 0"):
+        tool.clearance_m(tying_point_side, rank=0)

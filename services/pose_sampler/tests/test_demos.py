@@ -274,3 +274,52 @@ def test_samples_option_sets_the_taught_models_sampling(saddle_folder, tmp_path,
     assert "--samples must be 1-64, got 100" in capsys.readouterr().err
     assert main([*argv, "16"]) != 0  # a suite's model: no taught sampling to set
     assert "use --demos-dir" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("scenario", "index", "held"),
+    [("tilted", 18, "jaws a quarter turn round"), ("tilted", 24, "10 deg more")],
+)
+def test_a_demonstrated_habit_clears_where_its_rule_grazes(scenario, index, held, monkeypatch):
+    from scipy.spatial import cKDTree
+
+    from rebartie.pose_sampler.clearance import ToolClearance
+    from rebartie.shared.scene import demo_scenarios
+    from rebartie.shared.tool import BUILT_IN_TOOLS
+
+    demo = demo_scenarios.scenario_scene(scenario, index)  # development scenes 10-49
+    scene = cKDTree(demo.scene.points)
+    gun = ToolClearance(BUILT_IN_TOOLS["bisector-gun"])
+    assert held in demo.habit
+    assert gun.clearance_m(scene, demo.pose[None])[0] >= demo_scenarios.DEMO_CLEARANCE_M
+    # the rule alone, as the scenario was before: no quarter turn, no further tilt
+    monkeypatch.setattr(demo_scenarios, "EXTRA_TILT_DEG", (0.0,))
+    monkeypatch.setattr(demo_scenarios, "QUARTER_TURN", np.eye(3))
+    grazing = demo_scenarios.scenario_scene(scenario, index)
+    np.testing.assert_array_equal(grazing.scene.points, demo.scene.points)  # the same scan
+    assert gun.clearance_m(scene, grazing.pose[None])[0] < 0.002
+
+
+def test_a_colliding_pose_is_turned_about_its_approach_to_clear():
+    from scipy.spatial import cKDTree
+
+    from rebartie.pose_sampler.clearance import ToolClearance
+    from rebartie.pose_sampler.sampler import clearing_turn
+    from rebartie.shared.tool import BUILT_IN_TOOLS
+
+    gun = ToolClearance(BUILT_IN_TOOLS["bisector-gun"])
+    rng = np.random.default_rng(3)
+    pose = se3.make_transform(se3.random_rotation(rng), rng.uniform(-0.5, 0.5, 3))
+    # a post in the +x jaw's reach (x 40-60 mm, 20 mm in front of the tying point)
+    post = rng.uniform([0.04, -0.005, -0.03], [0.06, 0.005, -0.01], (200, 3))
+    scene = cKDTree(se3.transform_points(pose, post))
+    assert gun.collides(gun.clearance_m(scene, pose[None]))[0]
+    turned = clearing_turn(pose, scene, gun, 4)
+    assert not gun.collides(gun.clearance_m(scene, turned[None]))[0]
+    np.testing.assert_allclose(turned[:3, 2], pose[:3, 2], atol=1e-12)  # the same approach
+    np.testing.assert_allclose(turned[:3, 3], pose[:3, 3], atol=1e-12)
+    assert abs(float(turned[:3, 0] @ pose[:3, 0])) < 1e-9  # a quarter turn, either way
+    clear = cKDTree(
+        se3.transform_points(pose, post + np.array([0.0, 0.0, 0.3]))
+    )  # far behind the bars
+    assert clearing_turn(pose, clear, gun, 4) is pose  # kept where it clears

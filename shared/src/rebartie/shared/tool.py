@@ -118,6 +118,17 @@ class ToolGeometry:
             distances.append(self._jaw_distance(in_jaws * [side, 1.0, 1.0]))
         return np.min(np.stack(distances), axis=0)
 
+    def clearance_m(self, points: np.ndarray, rank: int = 3) -> float:
+        """How far (m) the tool clears points `(N, 3)` (tool frame): the `rank`-th smallest
+        signed distance to its solid (a few stray returns do not collide), 0 where that many
+        lie inside; inf with fewer than `rank` points."""
+        if rank < 1:
+            raise ValueError(f"rank: at least 1, got {rank}")
+        if len(points) < rank:
+            return math.inf
+        distances = self.signed_distance(points)
+        return max(float(np.partition(distances, rank - 1)[rank - 1]), 0.0)
+
     def _jaw_distance(self, local: np.ndarray) -> np.ndarray:
         """Signed distance `(N,)` to the +x jaw of points `(N, 3)` in the jaws' frame."""
         stations, tangents, tree = self._jaws

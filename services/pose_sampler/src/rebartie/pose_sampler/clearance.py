@@ -81,9 +81,7 @@ class ToolClearance:
             if len(near) < ROBUST_RANK:
                 continue
             local = (scene.data[near] - pose[:3, 3]) @ pose[:3, :3]
-            distances = self.tool.signed_distance(local)
-            ranked = np.partition(distances, ROBUST_RANK - 1)[ROBUST_RANK - 1]
-            out[k] = min(max(float(ranked), 0.0), CLEARANCE_CAP_M)
+            out[k] = min(self.tool.clearance_m(local, ROBUST_RANK), CLEARANCE_CAP_M)
         return out
 
     def collides(self, clearance_m: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from rebartie.pose_sampler.bar_refinement import refine_on_bars
 from rebartie.pose_sampler.checkpoint import committed_checkpoint, load_checkpoint
-from rebartie.pose_sampler.clearance import clearance_for
+from rebartie.pose_sampler.clearance import GunClearance, ToolClearance, clearance_for
 from rebartie.pose_sampler.confidence import (
     CALIBRATION_FILE,
     ConfidenceCalibration,
@@ -57,7 +57,12 @@ from rebartie.pose_sampler.review import (
     within_bounds,
 )
 from rebartie.pose_sampler.score_model import ScoreModel
-from rebartie.pose_sampler.taught import relative_rotation, snap_to_taught, taught_rotations
+from rebartie.pose_sampler.taught import (
+    quarter_turns,
+    relative_rotation,
+    snap_to_taught,
+    taught_rotations,
+)
 from rebartie.shared import se3
 from rebartie.shared.tool import ToolGeometry, tool_from
 
@@ -410,7 +415,8 @@ class PoseSampler:
     def _taught_candidate(self, index, model_pose, cloud, scene, anchor, frame, sampling):
         """The model's pose relative to the node's bar frame (perception's frame refined on
         the crop's bars), snapped onto the taught relative poses near it, applied in that
-        frame at the node center (module `taught`); clearance at that pose."""
+        frame at the node center (module `taught`), turned about its approach where its
+        tool collides and a turn clears (`clearing_turn`); clearance at that pose."""
         bars = _bar_frame(frame, cloud) if sampling.refine_on_bars else None
         node_frame = frame if bars is None else bars
         sided, flipped = facing_camera_side(model_pose, frame)
@@ -424,7 +430,10 @@ class PoseSampler:
             or np.linalg.norm(model_pose[:3, 3] - anchor) <= sampling.anchor_m
         )
         position = anchor if anchor is not None else model_pose[:3, 3]
-        final = se3.make_transform(node_frame[:3, :3] @ applied, position)
+        final = clearing_turn(
+            se3.make_transform(node_frame[:3, :3] @ applied, position),
+            scene, self.clearance, sampling.symmetry_order,
+        )  # fmt: skip
         check = GeometryCheck(
             final,
             flipped,
@@ -436,6 +445,27 @@ class PoseSampler:
         return self._scored(
             index, model_pose, final, check, scene, bars is not None, anchored, offset
         )
+
+
+def turned_about_approach(pose: np.ndarray, order: int) -> np.ndarray:
+    """`pose (4, 4)` turned about its own z by each multiple of 2 pi / `order`: `(order, 4, 4)`,
+    the first `pose` itself."""
+    turns = np.tile(np.eye(4), (order, 1, 1))
+    turns[:, :3, :3] = quarter_turns(order)
+    return pose[None] @ turns
+
+
+def clearing_turn(
+    pose: np.ndarray, scene: cKDTree, clearance: GunClearance | ToolClearance, order: int
+) -> np.ndarray:
+    """`pose (4, 4)`, or where its tool collides with the `scene` (k-d tree), its turn about
+    the approach by a multiple of 2 pi / `order` whose tool clears most: the same tie (the
+    node and the scores do not tell the turns apart) with the jaws round the other way,
+    as a demonstrator holds the gun where something stands beside the node."""
+    turns = turned_about_approach(pose, order)
+    if not clearance.collides(clearance.clearance_m(scene, turns[:1]))[0]:
+        return pose
+    return turns[int(np.argmax(clearance.clearance_m(scene, turns)))]
 
 
 def taught_choice(candidates: list[_Candidate]) -> _Candidate:

@@ -20,6 +20,12 @@ scenes 0-9, held-out test scenes 100 onwards (`test_scene`).
   tying point) cuts through it, so the demonstrator swings the gun 25 degrees away from
   it, the jaws turned across the post (on the post's side they would graze it).
 
+A demonstrator's gun was physically there, so a demonstration clears the scan: where
+the rule's pose would bring the tool (`TOOLS`, its solid) within DEMO_CLEARANCE_M of a
+point, the demonstrator turns the jaws a quarter turn round (the same tie) or tilts
+further, in steps of 2.5 degrees up to 20 more (`_clearing_lean`); the scene's `habit`
+says so. A lip 26 mm beside a node leaves a few scenes where nothing clears that much.
+
 `write_demo_folder` writes a scenario's demonstrations as the user's own would be
 (`NAME.ply` + `NAME.json` with `poses`, every third one in a robot's base frame with its
 `camera_to_robot`), with a `tool.json` naming the scenario's tool (`TOOLS`), for
@@ -42,13 +48,19 @@ from rebartie.shared.scene.obstacles import Obstacle
 from rebartie.shared.scene.simulate import Scene, generate_scene
 from rebartie.shared.scene.spec import SceneSpecError
 from rebartie.shared.scene.suites import draw_suite_spec, suite_definition
-from rebartie.shared.tool import TOOL_FILE
+from rebartie.shared.tool import BUILT_IN_TOOLS, TOOL_FILE
 
 SCENARIOS = ("saddle", "tilted", "obstacle", "post")
 DEMO_COUNT = 10
 TEST_FIRST = 100  # held-out scenes start here
 # the tool a scenario's demonstrator ties with (its folder's tool.json; none: the default)
-TOOLS = {"saddle": "saddle-gun", "post": "bisector-gun"}
+TOOLS = {"saddle": "saddle-gun", "tilted": "bisector-gun", "obstacle": "bisector-gun",
+         "post": "bisector-gun"}  # fmt: skip
+JAWS_ACROSS = ("obstacle", "post")  # the jaws turned across a post, not reaching to it
+# a demonstrator holds the gun this clear of the scan (the sampler's review flags closer)
+DEMO_CLEARANCE_M = 0.003
+EXTRA_TILT_DEG = (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)
+QUARTER_TURN = se3.so3_exp(np.array([0.0, 0.0, math.pi / 2]))
 # mesh frame: x right, y the normal away from the camera, z up; the camera side is -y
 SIDES = {"right": np.array([1.0, 0.0, 0.0]), "left": np.array([-1.0, 0.0, 0.0]),
          "above": np.array([0.0, 0.0, 1.0]), "below": np.array([0.0, 0.0, -1.0])}  # fmt: skip
@@ -76,9 +88,11 @@ def scenario_scene(scenario: str, index: int) -> DemoScene:
     placed, lean, habit = _habit(scenario, spec, rng)
     scene = generate_scene(spec, placed)
     node = scene.nodes[0]
-    relative = _lean_in_pose_frame(node.pose, scene.mesh_pose, lean)
-    if scenario == "post":
-        relative = relative @ _jaws_across(node.pose, scene.mesh_pose, lean[1])
+    if lean[0] == "turn":
+        relative = _lean_in_pose_frame(node.pose, scene.mesh_pose, lean)
+    else:
+        relative, held = _clearing_lean(scenario, scene, lean)
+        habit += held
     pose = node.pose.copy()
     pose[:3, :3] = node.pose[:3, :3] @ relative
     return DemoScene(scene, pose, relative, habit)
@@ -109,6 +123,35 @@ def _habit(scenario: str, spec, rng: np.random.Generator):
         ("tilt", diagonal, math.radians(25.0)),
         (f"gun swung 25 deg from a {width * 1000:.0f} mm post {gap * 1000:.0f} mm off"),
     )
+
+
+def _clearing_lean(scenario: str, scene: Scene, lean) -> tuple[np.ndarray, str]:
+    """The tilt habit as the demonstrator holds the gun (a rotation `(3, 3)` in the
+    geometric pose's frame) and how it departs from the rule, in words.
+
+    A real demonstration clears what is there: the rule's tilt with the rule's jaws
+    (`JAWS_ACROSS`: across the post), else the jaws a quarter turn round (the same tie), else
+    tilted further by EXTRA_TILT_DEG, the first whose tool (`TOOLS`) clears the scan by
+    DEMO_CLEARANCE_M; where none does, the one that clears most.
+    """
+    node = scene.nodes[0]
+    tool = BUILT_IN_TOOLS[TOOLS[scenario]]
+    near = scene.points - node.pose[:3, 3]
+    near = near[np.linalg.norm(near, axis=1) <= tool.reach_m()]
+    across = scenario in JAWS_ACROSS
+    jaws = _jaws_across(node.pose, scene.mesh_pose, lean[1]) if across else np.eye(3)
+    best = (-1.0, jaws, "")
+    for extra in EXTRA_TILT_DEG:
+        leaned = (*lean[:2], lean[2] + math.radians(extra))
+        tilted = _lean_in_pose_frame(node.pose, scene.mesh_pose, leaned)
+        for turn, words in ((jaws, ""), (jaws @ QUARTER_TURN, ", jaws a quarter turn round")):
+            relative = tilted @ turn
+            clearance = tool.clearance_m(near @ (node.pose[:3, :3] @ relative))
+            held = (f", {extra:g} deg more" if extra else "") + words
+            if clearance >= DEMO_CLEARANCE_M:
+                return relative, held
+            best = max(best, (clearance, relative, held), key=lambda b: b[0])
+    return best[1], best[2] + f" (clears {1000 * best[0]:.1f} mm at best)"
 
 
 def _gap_direction(side: str) -> np.ndarray:
@@ -168,7 +211,7 @@ def write_demo_folder(scenario: str, out_dir: str | Path, count: int = DEMO_COUN
     demonstrations folder (`NAME.ply` + `NAME.json`); returns the JSON paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if scenario in TOOLS:
+    if scenario in TOOLS:  # every scenario names its tool
         (out / TOOL_FILE).write_text(json.dumps({"builtin": TOOLS[scenario]}) + "\n")
     written = []
     for index in range(count):
