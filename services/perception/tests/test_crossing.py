@@ -69,6 +69,17 @@ def test_skewed_and_gapped_crossings_are_fitted_and_accepted(make_skewed, angle,
     assert check_fit(fit, guess, 0.016, 0.0, PerceptionParams()) == ("", ())
 
 
+@pytest.mark.parametrize("angle", [55.0, 62.0])
+def test_a_slanted_bar_beside_the_other_is_not_taken_for_a_surface(make_skewed, angle):
+    # at 55-65 degrees the crossing bar runs on beside the first stretch of the other's arms
+    scene = make_skewed(angle, diameter=0.010, seed=11)
+    rng = np.random.default_rng(11)
+    noisy = scene.points + np.outer(0.003 * rng.standard_normal(len(scene.points)), [0, 1.0, 0])
+    fit = fit_crossing(noisy, scene.centers[0], 0.010, np.array([0, 1.0, 0]), noise_m=0.003)
+    assert fit.beside < 0.1
+    assert check_fit(fit, scene.centers[0], 0.010, 0.003, PerceptionParams())[0] == ""
+
+
 def test_a_noisy_curved_surface_is_not_two_free_bars(make_grid):
     rng = np.random.default_rng(9)
     # a large drum (radius 12 cm) seen from the front, with 3 mm depth noise

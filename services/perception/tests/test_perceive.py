@@ -9,7 +9,7 @@ import pytest
 
 from rebartie.perception import PerceptionParams, perceive
 from rebartie.perception.nodes import CheckedNode, NodeCandidate
-from rebartie.perception.pipeline import _Detection, replaces
+from rebartie.perception.pipeline import _Detection, _leader, replaces
 from rebartie.shared.errors import ScanError
 from rebartie.shared.se3 import random_transform, transform_points
 
@@ -207,10 +207,10 @@ def test_voxel_crops_equal_the_plain_ball_crops(make_grid):
         np.testing.assert_array_equal(a, b)
 
 
-def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02):
-    """A size search at 20 mm: `fits` fitted candidates, `accepted` of them accepted,
+def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02, searched_m: float = 0.02):
+    """A size search at `searched_m`: `fits` fitted candidates, `accepted` of them accepted,
     `clean` of those without a quality flag, their bars fitted `fitted_m` thick."""
-    bar = SimpleNamespace(radius=fitted_m / 2)
+    bar = SimpleNamespace(radius=fitted_m / 2, count=50)
     fit = SimpleNamespace(bars=(bar, bar))
 
     def node(k: int) -> CheckedNode:
@@ -218,7 +218,7 @@ def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02):
         flags = () if k < clean else ("noisy",)
         return CheckedNode(NodeCandidate(k, np.zeros(3), 20), np.zeros(3), fit, reason, flags)
 
-    return _Detection(0.02, None, [node(k) for k in range(fits)], None)
+    return _Detection(searched_m, None, [node(k) for k in range(fits)], None)
 
 
 @pytest.mark.parametrize(
@@ -233,3 +233,16 @@ def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02):
 )
 def test_a_stock_size_replaces_the_estimate_only_clearly(stock, leader, wins):
     assert replaces(_run(*stock), _run(*leader)) is wins
+
+
+@pytest.mark.parametrize(
+    ("first", "rerun", "rerun_wins"),
+    [
+        ((35, 13, 10, 0.031, 0.0185), (14, 12, 12, 0.032, 0.031), True),  # its size, as clean
+        ((14, 12, 12, 0.0157, 0.030), (17, 9, 9, 0.0157, 0.0157), False),  # fewer clean nodes
+        ((30, 13, 10, 0.030, 0.030), (14, 12, 12, 0.031, 0.030), False),  # both their size
+    ],
+)
+def test_the_rerun_at_the_fitted_size_leads_when_its_bars_are_its_size(first, rerun, rerun_wins):
+    runs = [_run(*first), _run(*rerun)]
+    assert (_leader(runs) is runs[1]) is rerun_wins

@@ -411,6 +411,9 @@ def _bar_fit(
     return BarFit(axis_point, direction, radius, residual, inliers, len(points), arms)
 
 
+SQUARE_COS = float(np.cos(np.radians(80.0)))  # bars crossing nearer square than this
+
+
 def beside_share(
     points: np.ndarray,
     bar: BarFit,
@@ -437,11 +440,24 @@ def beside_share(
     along = np.abs((points - center) @ bar.direction)
     arm = (along > reach) & (along < reach + 3 * bar.radius)
     slack = 3 * noise_m + 0.002
-    at_depth = arm & (depth > -bar.radius - slack) & (depth < bar.radius)
+    clear = np.ones(len(points), dtype=bool)
+    if abs(float(bar.direction @ other.direction)) > SQUARE_COS:
+        # at a slant the other bar runs on beside this one's first stretch: the points of
+        # its silhouette are its own (nearer square the stretch is clear of it)
+        clear = np.abs(_in_plane_offset(points, other, normal)) > other.radius + 0.002
+    at_depth = arm & clear & (depth > -bar.radius - slack) & (depth < bar.radius)
     edge = bar.radius + slack
     on = at_depth & (np.abs(lateral) < edge)
     beside = at_depth & (np.abs(lateral) > edge) & (np.abs(lateral) < edge + 2 * bar.radius)
     return float(beside.sum() / max(on.sum(), 1))
+
+
+def _in_plane_offset(points: np.ndarray, bar: BarFit, normal: np.ndarray) -> np.ndarray:
+    """Signed distance `(M,)` m of points `(M, 3)` from a bar's axis across it in the plane
+    square to `normal` (depth left out)."""
+    across = cross3(normal, bar.direction)
+    across /= max(np.linalg.norm(across), 1e-12)
+    return (points - bar.point) @ across
 
 
 def distance_to_axis(points: np.ndarray, bar: BarFit) -> np.ndarray:

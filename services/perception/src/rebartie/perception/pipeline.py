@@ -257,7 +257,7 @@ def _detect(
     fitted = _node_diameter(runs[0].checked)
     if fitted is not None and not _same_size(fitted, diameter):
         runs.append(search(fitted))
-    leader = max(runs, key=_strength)
+    leader = _leader(runs)
     trusted = fitted is not None and estimated  # the scan's own size found nodes
     if trusted and not _poorly_accepted(runs[0]):
         return leader
@@ -273,6 +273,27 @@ def _detect(
     # surfaces give many flagged fits at a wrong size)
     best = max(ladder, key=_clean, default=leader)
     return best if replaces(best, leader) else leader
+
+
+def _leader(runs: list[_Detection]) -> _Detection:
+    """The stronger of the first run and the rerun at its nodes' fitted size; the rerun
+    wins when its bars came out the size it searched and the first run's did not, with at
+    least as many clean nodes (a first guess a third off the bars accepts a few more nodes,
+    flagged and shifted onto their sides: 13 of them, 10 clean, against 12 clean on a
+    32 mm mesh)."""
+    strongest = max(runs, key=_strength)
+    if len(runs) < 2 or strongest is runs[1]:
+        return strongest
+    first, rerun = runs
+    if _its_size(rerun) and not _its_size(first) and _clean(rerun) >= _clean(first):
+        return rerun
+    return strongest
+
+
+def _its_size(run: _Detection) -> bool:
+    """Whether a run's fitted bars are the size it searched for."""
+    fitted = _node_diameter(run.checked)
+    return fitted is not None and _same_size(fitted, run.diameter)
 
 
 def replaces(stock: _Detection, leader: _Detection) -> bool:
