@@ -323,3 +323,19 @@ def test_a_colliding_pose_is_turned_about_its_approach_to_clear():
         se3.transform_points(pose, post + np.array([0.0, 0.0, 0.3]))
     )  # far behind the bars
     assert clearing_turn(pose, clear, gun, 4) is pose  # kept where it clears
+
+
+def test_taught_choice_prefers_a_taught_pose_clear_of_the_reviews_bound():
+    from rebartie.pose_sampler.review import GeometryCheck
+    from rebartie.pose_sampler.sampler import _Candidate, taught_choice
+
+    def candidate(index, clearance_m, snapped=True):
+        check = GeometryCheck(np.eye(4), corrected=snapped)
+        return _Candidate(index, np.eye(4), np.eye(4), check, clearance_m,
+                          collides=clearance_m < 0.002, refined=True, anchored=True)  # fmt: skip
+
+    # the best-agreeing one only just clears (the other side of a post): the next clears well
+    assert taught_choice([candidate(0, 0.0025), candidate(1, 0.012)]).index == 1
+    assert taught_choice([candidate(0, 0.0025), candidate(1, 0.001)]).index == 0  # clears
+    assert taught_choice([candidate(0, 0.001), candidate(1, 0.0)]).index == 0  # grazes: snaps
+    assert taught_choice([candidate(0, 0.02, snapped=False), candidate(1, 0.0)]).index == 1

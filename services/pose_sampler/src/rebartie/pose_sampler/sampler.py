@@ -468,13 +468,19 @@ def clearing_turn(
     return turns[int(np.argmax(clearance.clearance_m(scene, turns)))]
 
 
-def taught_choice(candidates: list[_Candidate]) -> _Candidate:
+def taught_choice(
+    candidates: list[_Candidate], comfortable_m: float = ReviewBounds().min_clearance_m
+) -> _Candidate:
     """The first candidate (by agreement) of a taught model that snaps onto a taught pose,
-    ties at the node center and clears the scene; failing that, the first that snaps and
-    ties there (a habit may graze, a saddle tie's jaws lie along a bar), then the first
-    that ties there and clears, then the first. A few samples in ten land on another
-    turn than the taught one; the others still agree on it."""
+    ties at the node center and clears the scene by `comfortable_m` (closer, the review
+    flags it); failing that, the first that snaps, ties there and clears at all, then the
+    first that snaps and ties there (a habit may graze, a saddle tie's jaws lie along a
+    bar), then the first that ties there and clears, then the first. A few samples in ten
+    land on another turn than the taught one, or lean towards the wrong side of a post
+    beside the node, where the gun only just clears it; the others still agree on the
+    taught one."""
     rules = (
+        lambda c: c.check.corrected and c.anchored and c.clearance_m >= comfortable_m,
         lambda c: c.check.corrected and c.anchored and not c.collides,
         lambda c: c.check.corrected and c.anchored,
         lambda c: c.anchored and not c.collides,
