@@ -339,3 +339,30 @@ def test_taught_choice_prefers_a_taught_pose_clear_of_the_reviews_bound():
     assert taught_choice([candidate(0, 0.0025), candidate(1, 0.001)]).index == 0  # clears
     assert taught_choice([candidate(0, 0.001), candidate(1, 0.0)]).index == 0  # grazes: snaps
     assert taught_choice([candidate(0, 0.02, snapped=False), candidate(1, 0.0)]).index == 1
+
+
+def test_a_leaning_pose_that_collides_leans_further_to_clear(monkeypatch):
+    from scipy.spatial import cKDTree
+
+    from rebartie.pose_sampler.clearance import ToolClearance
+    from rebartie.pose_sampler.sampler import leaned_to_clear
+    from rebartie.shared.scene import demo_scenarios
+    from rebartie.shared.tool import BUILT_IN_TOOLS
+
+    monkeypatch.setattr(demo_scenarios, "EXTRA_TILT_DEG", (0.0,))  # the rule's 21 degrees
+    demo = demo_scenarios.scenario_scene("tilted", 24)  # the lip 30 mm off
+    scene, frame = cKDTree(demo.scene.points), demo.scene.nodes[0].pose
+    gun = ToolClearance(BUILT_IN_TOOLS["bisector-gun"])
+    assert gun.collides(gun.clearance_m(scene, demo.pose[None]))[0]
+    leaned = leaned_to_clear(demo.pose, frame, scene, gun, 4)
+    assert not gun.collides(gun.clearance_m(scene, leaned[None]))[0]
+
+    def lean(pose):  # the angle (rad) off the frame's normal and its axis
+        axis = np.cross(frame[:3, 2], pose[:3, 2])
+        return math.asin(np.linalg.norm(axis)), axis / np.linalg.norm(axis)
+
+    (before, axis_before), (after, axis_after) = lean(demo.pose), lean(leaned)
+    assert math.radians(2.4) < after - before < math.radians(20.1)
+    np.testing.assert_allclose(axis_after, axis_before, atol=1e-9)  # the same way
+    np.testing.assert_allclose(leaned[:3, 3], demo.pose[:3, 3], atol=1e-12)
+    assert leaned_to_clear(frame, frame, scene, gun, 4) is frame  # no lean: no way to lean

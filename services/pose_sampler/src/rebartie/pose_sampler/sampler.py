@@ -66,6 +66,9 @@ from rebartie.pose_sampler.taught import (
 from rebartie.shared import se3
 from rebartie.shared.tool import ToolGeometry, tool_from
 
+# a taught pose that leans this far off the normal may lean further to clear, by these
+MIN_LEAN_RAD = np.radians(5.0)
+LEAN_STEPS_RAD = np.radians(np.arange(2.5, 20.1, 2.5))
 MIN_CONTEXT_POINTS = 10  # fewer scene points round a node: the model sees its crop
 
 
@@ -295,7 +298,7 @@ class PoseSampler:
             candidates = [
                 self._candidate(samples, i, cloud, scene, anchor, frame, sampling) for i in ranked
             ]
-            chosen = taught_choice(candidates)
+            chosen = self._leaned(taught_choice(candidates), frame, scene, sampling)
         else:
             chosen = self._first_clearing(samples, ranked, cloud, scene, anchor, frame, sampling)
             chosen = self._held_to_frame(chosen, frame, scene)
@@ -353,6 +356,19 @@ class PoseSampler:
             return chosen
         check = dataclasses.replace(chosen.check, pose=held, corrected=True, refined=False)
         return self._scored(chosen.index, chosen.model_pose, held, check, scene,
+                            chosen.refined, chosen.anchored, chosen.refine_turn_rad)  # fmt: skip
+
+    def _leaned(self, chosen: _Candidate, frame, scene, sampling) -> _Candidate:
+        """The chosen taught candidate, leaned further where its tool still collides
+        (`leaned_to_clear`; after the choice, so that no sample leaning the wrong way is
+        chosen for clearing once leaned), with the clearance there."""
+        if not chosen.collides:
+            return chosen
+        pose = leaned_to_clear(chosen.pose, frame, scene, self.clearance, sampling.symmetry_order)
+        if pose is chosen.pose:
+            return chosen
+        check = dataclasses.replace(chosen.check, pose=pose)
+        return self._scored(chosen.index, chosen.model_pose, pose, check, scene,
                             chosen.refined, chosen.anchored, chosen.refine_turn_rad)  # fmt: skip
 
     def _confidence(
@@ -466,6 +482,30 @@ def clearing_turn(
     if not clearance.collides(clearance.clearance_m(scene, turns[:1]))[0]:
         return pose
     return turns[int(np.argmax(clearance.clearance_m(scene, turns)))]
+
+
+def leaned_to_clear(
+    pose: np.ndarray,
+    frame: np.ndarray,
+    scene: cKDTree,
+    clearance: GunClearance | ToolClearance,
+    order: int,
+) -> np.ndarray:
+    """`pose (4, 4)` whose tool collides, where it leans off the node `frame`'s normal by
+    MIN_LEAN_RAD or more, leaned further by the least of LEAN_STEPS_RAD (about the tying
+    point, the way it leans) whose `clearing_turn` clears: as a demonstrator tilts further
+    from a lip that stands closer than the last one did. `pose` itself where none clears."""
+    axis = np.cross(frame[:3, 2], pose[:3, 2])
+    if np.linalg.norm(axis) < np.sin(MIN_LEAN_RAD):
+        return pose
+    axis /= np.linalg.norm(axis)
+    for extra in LEAN_STEPS_RAD:
+        leaned = pose.copy()
+        leaned[:3, :3] = se3.so3_exp(axis * extra) @ pose[:3, :3]
+        leaned = clearing_turn(leaned, scene, clearance, order)
+        if not clearance.collides(clearance.clearance_m(scene, leaned[None]))[0]:
+            return leaned
+    return pose
 
 
 def taught_choice(
