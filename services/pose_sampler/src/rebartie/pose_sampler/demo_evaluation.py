@@ -183,25 +183,40 @@ NOTES = [
     "quarter turn from the bisector gun's, opening across the bar the pose's x runs along, "
     "30 mm beside the crossing bar); with the bisector gun (`rebartie.shared.gun`) no "
     "saddle-tie pose clears: its jaws pass through the bar. `post` was taught with "
-    "`bisector-gun` named; `tilted` and `obstacle` name no tool (the bisector gun).",
+    "`bisector-gun` named, and so are `tilted` and `obstacle`.",
     "- Clearance here is the signed distance from the scan to the tool's solid "
-    "(`ToolClearance`, the third-nearest point, 0 inside). The sampler's shipped check "
-    "(`GunClearance`: the bisector gun as surface points 6 mm apart on the body), which "
-    "models without a tool still choose with, misses points deep inside the body: "
-    "`obstacle`'s posts read as clear with it where the jaws touch them. Measured with the "
-    "solid, the demonstrated habit itself does not always clear: on the development scenes "
-    "10-49 the taught pose clears on 34 of 40 `tilted` scenes (the lip at 25-40 mm) and 31 "
-    "of 40 `obstacle` scenes (the jaws graze the post), against 40 of 40 with the shipped "
-    "check for `obstacle` and 36 of 40 for `tilted`; a model that reproduces the habit "
-    "inherits those contacts.",
+    "(`ToolClearance`, the third-nearest point, 0 inside); every scenario's demonstrations "
+    "name their tool in `tool.json`, so each model judges its clearance with that solid "
+    "(the shipped `GunClearance`, surface points 6 mm apart on the body, missed points deep "
+    "inside it). A demonstrator's gun was there, so a demonstrated habit clears the scan: "
+    "where the scenario's rule brings the tool within 3 mm of a point (the review's bound), "
+    "the demonstrator turns the jaws a quarter turn round, else tilts further in steps of "
+    "2.5 degrees up to 20 (`demo_scenarios._clearing_lean`). On the development scenes "
+    "10-49 the taught pose clears by 3 mm on 39 of 40 `tilted` scenes (was 34 by 2 mm; "
+    "scene 43, the lip 26 mm off, clears 1.9 mm at best; 2 scenes turn the jaws, 3 tilt "
+    "7.5-17.5 degrees further), 40 of 40 `obstacle` scenes (the jaws across the post, as "
+    "`post`'s are: was 31) and 40 of 40 `post` scenes; on the held-out scenes 39, 40 and "
+    "40 of 40 (`tilted` 116 clears 0.9 mm at best).",
+    "- The pipeline uses the clearance (chosen on the development scenes): a taught pose "
+    "whose tool collides is turned about its approach by the quarter turn that clears most "
+    "(the same tie; the scores do not tell the turns apart); among the snapped candidates "
+    "tying at the node, the first (by agreement) that clears by the review's 3 mm is "
+    "chosen before one that only just clears (post scenes 10-49: 35 -> 37 of 39 within 10 "
+    "degrees, obstacle and tilted unchanged; 4 or 5 mm cost obstacle a node: its wrong "
+    "gaps clear the post as well as the taught one); the chosen pose, where it still "
+    "collides, leans further off the normal the way it leans, by the least of 2.5-20 "
+    "degrees that clears (tilted scenes 10-49: 77.5% -> 85.0%, collision-free 92.1% -> "
+    "100%; leaning every candidate before the choice let wrong-side ones clear: post "
+    "92.5% -> 82.5%). Development scenes 10-49 with these models: saddle 100%, tilted 85.0% "
+    "(38 found; 3 misses are perception's centers 6-8 mm off beside the lip), obstacle "
+    "87.5% (36 found), post 92.5% (39 found), all collision-free 100%.",
     "- `post` blocks the straight gun: on the development scenes 10-49 the geometric "
-    "pose's gun cuts the post on 40 of 40, either way round about the approach, and the "
-    "taught pose clears on 40 of 40 (median 12.4 mm, least 3.9 mm), both with the "
-    "bisector gun's solid (`ToolClearance`). Its parameters were chosen on those scenes: "
-    "the scan within 0.12 m as context (scenes 10-29: 0.10 m 75%, 0.12 m 85%, 0.15 m 80% "
-    "within 5 mm and 10 degrees; within 0.10 m the model sees almost none of the post) and "
-    "16 samples per node (scenes 10-49: 8 samples 75%, 16 samples 90%); the misses take "
-    "the swing towards the wrong gap (35 degrees off).",
+    "pose's gun cuts the post on 40 of 40, either way round about the approach. Its "
+    "parameters were chosen on those scenes: the scan within 0.12 m as context (scenes "
+    "10-29: 0.10 m 75%, 0.12 m 85%, 0.15 m 80% within 5 mm and 10 degrees; within 0.10 m "
+    "the model sees almost none of the post) and 16 samples per node (scenes 10-49: 8 "
+    "samples 75%, 16 samples 90%). The remaining misses of `obstacle` and `post` lean "
+    "towards another gap (35 degrees off) where the gun clears as well: the model's choice.",
     "- `model, raw` is the chosen consensus itself: the taught pose it stands for is "
     "recovered by the bar frame and the taught poses; the raw pose's tilt scatters by "
     "several degrees.",
@@ -363,10 +378,11 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "- `saddle`: a saddle tie, the jaws along the horizontal bar (45 degrees about the "
         "approach from the bisector);",
         "- `tilted`: a formwork lip parallel to one bar, 25-40 mm beside the node on the "
-        "camera side; the approach tilts 25 to 15 degrees away from it about that bar;",
+        "camera side; the approach tilts 25 to 15 degrees away from it about that bar "
+        "(further, or the jaws a quarter turn round, where the gun would graze it);",
         "- `obstacle`: a post 40-50 mm across standing 50 mm out of the mesh in one of the "
-        "four gaps between the bars, 60-70 mm off; the gun swings 25 degrees away from it "
-        "(the straight gun mostly clears this post too);",
+        "four gaps between the bars, 60-70 mm off; the gun swings 25 degrees away from it, "
+        "the jaws turned across it (the straight gun mostly clears this post too);",
         "- `post`: a post 40-50 mm across nearer the node, its axis 40-45 mm off in a gap, "
         "from 30 to 100 mm in front of the mesh: the straight gun's body cuts through it; "
         "the gun swings 25 degrees away from it, the jaws turned across it.",
@@ -374,7 +390,8 @@ def write_report(results: list[ScenarioResult], args) -> None:
         "Methods: `model` is the pipeline's pose: the model's consensus expressed in the "
         "node's bar frame (perception's frame refined on the crop's bars), snapped onto the "
         "taught relative poses within 12 degrees of it, applied in that frame at "
-        "perception's node center; `model, raw` the model's own consensus at the node "
+        "perception's node center, turned about its approach or leaned further where its "
+        "tool collides; `model, raw` the model's own consensus at the node "
         "center; `perception frame` geometry alone (normal and bisector).",
         "",
         "| scenario | method | success 5 mm / 10 deg | position mm median / max "
