@@ -16,7 +16,7 @@ import pytest
 
 pytestmark = pytest.mark.reliability
 
-SLOW = {"n_samples": 12, "seed": 2}  # a sampling stage long enough to be cut (seconds)
+SLOW = {"n_samples": 48, "seed": 2}  # a sampling stage long enough to be cut (1-2 s, not 0.4)
 
 
 def _until_stage(stack, job_id: str, stage: str) -> None:
