@@ -430,11 +430,8 @@ def beside_share(
     surface fitted as two bars goes on beside them at the same depth: about one point
     beside for every point on.
     """
-    lateral_axis = cross3(normal, bar.direction)
-    lateral_axis /= max(np.linalg.norm(lateral_axis), 1e-12)
-    relative = points - bar.point
-    lateral = relative @ lateral_axis
-    depth = relative @ normal
+    lateral = _in_plane_offset(points, bar, normal)
+    depth = (points - bar.point) @ normal
     # the arms' first stretch only: farther out the next bar of the mesh crosses
     reach = arm_reach(bar.direction, bar.radius, other.direction, other.radius)
     along = np.abs((points - center) @ bar.direction)

@@ -302,10 +302,8 @@ def replaces(stock: _Detection, leader: _Detection) -> bool:
     the clean nodes, or SHARE_MARGIN times the share of its fits accepted where the bars
     it fitted are the size it searched: at 20 mm, 32 mm stereo bars gave 6 false nodes)."""
     more = _clean(stock) > _clean(leader) and _accepted(stock) > _accepted(leader)
-    fitted = _node_diameter(stock.checked)
-    its_size = fitted is not None and _same_size(fitted, stock.diameter)
     clearly = _clean(stock) > LADDER_MARGIN * _clean(leader) or (
-        its_size and _acceptance(stock) > SHARE_MARGIN * _acceptance(leader)
+        _its_size(stock) and _acceptance(stock) > SHARE_MARGIN * _acceptance(leader)
     )
     return more and clearly
 
