@@ -229,6 +229,9 @@ def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02, searched_
         ((20, 7, 7), (20, 4, 4), True),  # 1.5 times the clean nodes
         ((60, 5, 5), (60, 4, 4), False),  # a few more, by neither margin
         ((22, 7, 4), (64, 4, 4), False),  # no more clean nodes
+        # the estimate's bars are not its size: more clean and accepted nodes suffice
+        ((252, 26, 13, 0.0195, 0.012), (120, 12, 10, 0.0318, 0.0223), True),
+        ((252, 11, 11, 0.0195, 0.012), (120, 12, 10, 0.0318, 0.0223), False),  # fewer accepted
     ],
 )
 def test_a_stock_size_replaces_the_estimate_only_clearly(stock, leader, wins):

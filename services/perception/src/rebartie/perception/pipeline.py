@@ -235,7 +235,7 @@ def _detect(
     With no node, or with most fitted candidates rejected, a ladder of stock sizes is
     tried; after a rejected majority, a stock size replaces the estimate only finding
     more clean nodes, and clearly: 1.5 times as many, or accepting 3 times the share of its
-    fitted candidates.
+    fitted candidates, unless the estimate's own bars did not come out its size.
     The side the bars bulge toward (the camera's) orients the fits, else the view from the
     origin when the scan is a camera's own frame; T-prev never does, so a wrong
     pre-detection cannot cost nodes.
@@ -300,10 +300,15 @@ def replaces(stock: _Detection, leader: _Detection) -> bool:
     """Whether a stock size's run replaces the estimate's after most of the estimate's
     fits failed: with more clean and accepted nodes, and clearly so (LADDER_MARGIN times
     the clean nodes, or SHARE_MARGIN times the share of its fits accepted where the bars
-    it fitted are the size it searched: at 20 mm, 32 mm stereo bars gave 6 false nodes)."""
+    it fitted are the size it searched: at 20 mm, 32 mm stereo bars gave 6 false nodes).
+    A leader whose own bars are not the size it searched has no size to defend: more
+    suffices (a real ToF frame: searched 22 mm, fitted 32 mm, 10 clean nodes, against
+    13 clean at the 12 mm stock size, which found 6 of 7 crossings to its 4)."""
     more = _clean(stock) > _clean(leader) and _accepted(stock) > _accepted(leader)
-    clearly = _clean(stock) > LADDER_MARGIN * _clean(leader) or (
-        _its_size(stock) and _acceptance(stock) > SHARE_MARGIN * _acceptance(leader)
+    clearly = (
+        not _its_size(leader)
+        or _clean(stock) > LADDER_MARGIN * _clean(leader)
+        or (_its_size(stock) and _acceptance(stock) > SHARE_MARGIN * _acceptance(leader))
     )
     return more and clearly
 
