@@ -53,6 +53,7 @@ class CrossingFit:
     gap_m: float
     explained: float
     beside: float = 0.0  # points beside the bars' arms per point on them (a surface: ~1)
+    view_center: np.ndarray | None = None  # the center measured across a camera's view
 
     @property
     def arms(self) -> int:
@@ -236,6 +237,7 @@ def fit_crossing(
     min_bar_points: int = 8,
     noise_m: float = 0.0,
     plane_normal: np.ndarray | None = None,
+    camera: np.ndarray | None = None,
 ) -> CrossingFit | None:
     """Fit two bars to the points `(M, 3)` around a node guess `(3,)`; None if not two bars.
 
@@ -244,7 +246,8 @@ def fit_crossing(
     `noise_m` is the sensor noise (standard deviation, metres) the surface checks allow.
     With `away`, only points within 1.5 diameters of the guess along it are used.
     The bars' plane is the points' own unless `plane_normal` `(3,)` is given (a stirrup's
-    corner spans no plane: the view direction then sets it).
+    corner spans no plane: the view direction then sets it). With the `camera`'s position
+    `(3,)`, the fit also measures the center across its view (`view_center`).
     """
     if away is not None:
         # other layers and obstacles in front of or behind the node stay out of the fit
@@ -291,7 +294,70 @@ def fit_crossing(
     explained = explained_share(points[core], bars, noise_m)
     beside = max(beside_share(points, bar, other, center, normal, noise_m)
                  for bar, other in zip(bars, bars[::-1], strict=True))  # fmt: skip
-    return CrossingFit(center, normal, bars, gap, explained, beside)
+    viewed = None
+    if camera is not None:
+        viewed = view_center(offsets, near, (u1, u2), guess, normal, diameter_m, camera)
+    return CrossingFit(center, normal, bars, gap, explained, beside, viewed)
+
+
+def view_center(
+    offsets: np.ndarray,
+    members: list[np.ndarray],
+    directions: tuple[np.ndarray, np.ndarray],
+    guess: np.ndarray,
+    normal: np.ndarray,
+    diameter_m: float,
+    camera: np.ndarray,
+) -> np.ndarray:
+    """The node center `(3,)` from its two bars' cross-sections taken along the ray from
+    `camera` `(3,)` to the node; `offsets` `(M, 3)` from `guess`, `members` each bar's mask
+    near the node, `directions` their in-plane directions.
+
+    A depth camera samples a bar evenly across its silhouette as it sees it, square to the
+    ray: at a slant the visible half is turned toward the camera, and a section along the
+    mesh normal reads the axis off it, toward the camera by up to the radius times the
+    sine of the view angle (real-cage scenes: 3.7 mm at 45-60 degrees, 7.3 mm past 60).
+    """
+    view = guess - camera
+    view = view / max(np.linalg.norm(view), 1e-12)
+    view = view if view @ normal >= 0 else -view
+    fits = [
+        fit_bar(offsets[m], u, view, diameter_m / 2)
+        for m, u in zip(members, directions, strict=True)
+    ]
+    center, _ = common_perpendicular(guess + fits[0][0], fits[0][1], guess + fits[1][0], fits[1][1])
+    axes = []
+    for member, (point, direction, radius, _, _) in zip(members, fits, strict=True):
+        at = (center - guess - point) @ direction
+        surface = surface_along_normal(offsets[member] - point, direction, normal, view, radius, at)
+        axes.append((guess + point, direction, radius, surface))
+    return contact_depth(center, axes, normal)
+
+
+def surface_along_normal(
+    offsets: np.ndarray,
+    direction: np.ndarray,
+    normal: np.ndarray,
+    view: np.ndarray,
+    radius: float,
+    at_m: float,
+) -> float:
+    """Depth (m, along `normal`, negative: toward the camera) of a bar's front surface from
+    its axis, from its surface measured along the ray `view` (`front_surface` across it).
+
+    The ray meets the bar on its side turned toward the camera, at `cos` (of the view
+    angle in the bar's cross-section) of a radius deep along the normal, not the radius.
+    """
+    ray = _square_to(view, direction)
+    across_mesh = _square_to(normal, direction)
+    cos = float(ray @ across_mesh)
+    return front_surface(offsets, direction, ray, radius, at_m) * cos - radius * (1 - cos)
+
+
+def _square_to(vector: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """`vector` `(3,)` with its component along unit `direction` removed, normalised."""
+    square = vector - (vector @ direction) * direction
+    return square / max(np.linalg.norm(square), 1e-12)
 
 
 def contact_depth(center: np.ndarray, axes: list[tuple], normal: np.ndarray) -> np.ndarray:

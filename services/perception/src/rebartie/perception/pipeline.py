@@ -52,6 +52,7 @@ from rebartie.perception.sampling import angular_pitch, sample_spacing
 from rebartie.perception.scale import estimate_bar_diameter
 from rebartie.perception.surfaces import flat_surface_mask
 from rebartie.perception.timing import StageTimer
+from rebartie.perception.view_centers import centered_in_view
 from rebartie.perception.voxels import VoxelGrid, voxel_downsample, voxel_grid
 from rebartie.shared.errors import ScanError
 from rebartie.shared.se3 import make_transform
@@ -407,6 +408,10 @@ def _detect_at(
             visible = None if hidden is None else length_in_view(checked, hidden, reach, noise)
             checked = reject_thin_nodes(checked, spacing, visible)
         checked = reject_curled_nodes(checked, scan.cloud, scan.tree)
+        if scan.camera_away is not None:  # the camera at the origin: its rays are known
+            checked = centered_in_view(
+                checked, scan.cloud, scan.tree, diameter, noise, away, params
+            )
     return _Detection(diameter, filtered, checked, away)
 
 

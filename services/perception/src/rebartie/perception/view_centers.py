@@ -1,0 +1,62 @@
+"""Node centers measured across the camera's view, for a scan in its camera's frame.
+
+A depth camera samples a bar evenly across its silhouette as the camera sees it, square to
+the ray, not square to the mesh normal (`crossing.view_center`). The bars' fits and every
+check stay as the mesh-normal cross-sections gave them (they were chosen on them); only an
+accepted node's center is measured again, across the view, after the checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rebartie.perception.crossing import fit_crossing
+from rebartie.perception.nodes import CheckedNode, _thinned
+from rebartie.perception.params import PerceptionParams
+
+MAX_MOVE = 0.5  # of a bar diameter: a center moving farther is a fit astray, kept as it was
+RESOLVED_NOISE = 0.25  # of a bar diameter: noisier sections are not refitted (far stereo)
+SAME_PLANE = float(np.cos(np.radians(10.0)))  # a refit's bars' plane within 10 deg of the fit's
+
+
+def centered_in_view(
+    checked: list[CheckedNode],
+    cloud: np.ndarray,
+    tree: cKDTree,
+    diameter_m: float,
+    noise_m: float,
+    away: np.ndarray | None,
+    params: PerceptionParams,
+    camera: np.ndarray | None = None,
+) -> list[CheckedNode]:
+    """The checked nodes, each accepted two-bar node's center (and its fit's) measured
+    across the view from `camera` `(3,)` (the frame's origin by default); the fine cloud
+    `(M, 3)` with its tree, `away` the direction the fits were oriented by."""
+    camera = np.zeros(3) if camera is None else camera
+    return [
+        _centered(node, cloud, tree, diameter_m, noise_m, away, params, camera) for node in checked
+    ]
+
+
+def _centered(node, cloud, tree, diameter_m, noise_m, away, params, camera) -> CheckedNode:
+    """One node with its center measured across the view, or as it was where it is not an
+    accepted two-bar node (a corner's bend is no crossing), the noise hides the sections'
+    bend, or its refit sees another plane or strays."""
+    if not node.accepted or node.fit is None or "corner" in node.flags:
+        return node
+    if noise_m > RESOLVED_NOISE * diameter_m:
+        return node  # the bend of a section is lost in the noise: a refit only re-rolls it
+    local = cloud[tree.query_ball_point(node.center, params.fit_radius_factor * diameter_m)]
+    local = _thinned(local, params.max_fit_points)
+    refit = fit_crossing(
+        local, node.center, diameter_m, away, params.min_bar_points, noise_m, camera=camera
+    )
+    if refit is None or refit.view_center is None or refit.normal @ node.fit.normal < SAME_PLANE:
+        return node  # clutter beside the node (a lip, a wall) tilts a refit's plane
+    center = refit.view_center
+    if np.linalg.norm(center - node.center) > MAX_MOVE * diameter_m:
+        return node
+    return replace(node, center=center, fit=replace(node.fit, center=center))
