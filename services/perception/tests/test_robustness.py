@@ -7,6 +7,7 @@ import pytest
 
 from rebartie.perception.paper_method import PaperParams, PaperParamsError, paper_perceive
 from rebartie.perception.robustness import score_detections
+from rebartie.perception.robustness_scenes import EvalScene, SceneAttributes, _read, _write
 from rebartie.shared.cli import main
 
 TRUTH = np.array([[0.0, 1.0, 0.0], [0.2, 1.0, 0.0], [0.4, 1.0, 0.0]])
@@ -74,3 +75,19 @@ def test_eval_robustness_writes_report_and_plots(tmp_path, capsys):
     pngs = sorted(tmp_path.glob("robustness-*.png"))
     assert len(pngs) == 4 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     assert "test-1: 1 scenes" in capsys.readouterr().out
+
+
+def test_a_cached_scene_is_written_beside_another_writers_partial_file(tmp_path):
+    # two evaluations sharing a cache render the same scene at once: each writes its own
+    # temporary file (a shared name crashed the second on its move)
+    attributes = SceneAttributes("real-tof", "real-tof-000", 0, "tof", 0.003, 90.0, 1.0, 0.0,
+                                 "plane", 1, 0)  # fmt: skip
+    scene = EvalScene(TRUTH, np.array([0.0, 0, 1]), TRUTH, np.tile(np.eye(4), (3, 1, 1)),
+                      np.ones(3, bool), attributes)  # fmt: skip
+    path = tmp_path / "real-tof-000-abc.npz"
+    other = path.with_suffix(".partial.npz")
+    other.write_bytes(b"another writer's half-written scene")
+    _write(scene, path)
+    assert other.exists()
+    np.testing.assert_array_equal(_read(path).centers, TRUTH)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, other.name])

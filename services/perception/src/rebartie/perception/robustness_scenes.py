@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -177,8 +178,9 @@ def _spec_key(spec: SceneSpec) -> str:
 
 
 def _write(scene: EvalScene, path: Path) -> None:
-    """Write an EvalScene as one .npz (written to a temporary name, then moved)."""
-    partial = path.with_suffix(".partial.npz")
+    """Write an EvalScene as one .npz (written to a temporary name of this process's own,
+    then moved: evaluations sharing a cache may render the same scene at once)."""
+    partial = path.with_suffix(f".{os.getpid()}.partial.npz")
     np.savez_compressed(
         partial,
         points=scene.points,
