@@ -238,6 +238,7 @@ def fit_crossing(
     noise_m: float = 0.0,
     plane_normal: np.ndarray | None = None,
     camera: np.ndarray | None = None,
+    lateral_noise_m: float | None = None,
 ) -> CrossingFit | None:
     """Fit two bars to the points `(M, 3)` around a node guess `(3,)`; None if not two bars.
 
@@ -248,6 +249,9 @@ def fit_crossing(
     The bars' plane is the points' own unless `plane_normal` `(3,)` is given (a stirrup's
     corner spans no plane: the view direction then sets it). With the `camera`'s position
     `(3,)`, the fit also measures the center across its view (`view_center`).
+    `lateral_noise_m`, where given, is the noise of the points' in-plane offsets, which
+    tell the two bars' points apart (a depth camera's noise lies along its rays); else
+    `noise_m`.
     """
     if away is not None:
         # other layers and obstacles in front of or behind the node stay out of the fit
@@ -258,7 +262,8 @@ def fit_crossing(
         return None
     normal = principal_axes(offsets)[2][:, 2] if plane_normal is None else plane_normal
     u1, u2, _ = in_plane_directions(offsets, normal, diameter_m)
-    tube = 0.5 * diameter_m + max(3 * noise_m, 0.15 * diameter_m) + 0.002
+    lateral = noise_m if lateral_noise_m is None else lateral_noise_m
+    tube = 0.5 * diameter_m + max(3 * lateral, 0.15 * diameter_m) + 0.002
     lines = bar_lines(offsets, u1, u2, normal, diameter_m)
     members = assign_to_bars(offsets, u1, u2, normal, lines, tube)
     if min(m.sum() for m in members) < min_bar_points:
