@@ -218,7 +218,7 @@ def _run(fits: int, accepted: int, clean: int, fitted_m: float = 0.02, searched_
         flags = () if k < clean else ("noisy",)
         return CheckedNode(NodeCandidate(k, np.zeros(3), 20), np.zeros(3), fit, reason, flags)
 
-    return _Detection(searched_m, None, [node(k) for k in range(fits)], None)
+    return _Detection(searched_m, None, [node(k) for k in range(fits)], None, 0.0)
 
 
 @pytest.mark.parametrize(

@@ -131,13 +131,12 @@ def check_candidates(
     A fit whose center moved in-plane by over a fifth of a diameter is fitted once more
     from there: the bars' core, where the front bar hides the back one, is then centred.
     """
-    radius = params.fit_radius_factor * diameter_m
     checked = []
     for candidate in candidates:
         guess = candidate.mean
         fit = None
         for _ in range(2):
-            local = _thinned(cloud[tree.query_ball_point(guess, radius)], params.max_fit_points)
+            local = local_points(guess, cloud, tree, diameter_m, params)
             fit = (
                 fit_crossing(local, guess, diameter_m, away, params.min_bar_points, noise_m) or fit
             )
@@ -342,6 +341,15 @@ def fitted_noise(nodes: list[CheckedNode]) -> float | None:
     if len(residuals) < 3:
         return None
     return float(np.percentile(residuals, 25))
+
+
+def local_points(
+    guess: np.ndarray, cloud: np.ndarray, tree: cKDTree, diameter_m: float, params: PerceptionParams
+) -> np.ndarray:
+    """The fine points `(M, 3)` a node's fit at `guess` `(3,)` uses: those within the fits'
+    window (`fit_radius_factor` diameters), thinned to `max_fit_points`."""
+    local = cloud[tree.query_ball_point(guess, params.fit_radius_factor * diameter_m)]
+    return _thinned(local, params.max_fit_points)
 
 
 def _thinned(points: np.ndarray, limit: int) -> np.ndarray:

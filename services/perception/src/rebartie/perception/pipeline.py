@@ -8,7 +8,7 @@ refines its center and rejects false nodes; rebar clusters; PCA frames; order; c
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
@@ -105,13 +105,15 @@ class _Scan:
 
 @dataclass
 class _Detection:
-    """The node search at one bar diameter: the filter's result, every checked node and
-    the away-from-camera direction the nodes agree on (None if unknown)."""
+    """The node search at one bar diameter: the filter's result, every checked node, the
+    away-from-camera direction the nodes agree on (None if unknown) and the noise (m) the
+    fits were judged by."""
 
     diameter: float
     filtered: FilterResult
     checked: list[CheckedNode]
     away: np.ndarray | None
+    noise: float
 
 
 def checked_points(points: np.ndarray) -> np.ndarray:
@@ -166,6 +168,9 @@ def perceive(
     if scan is None:
         return _empty_result(intake, t_prev, params, timer)
     detection = _detect(scan, params, rng, timer)
+    if scan.camera_away is not None:  # the camera at the origin: its rays are known
+        with timer("fit"):
+            detection = _centered_in_view(detection, scan, params)
     with timer("select"):
         nodes = merge_duplicates(detection.checked, max(2 * detection.diameter, 0.04))
         rebar_fine, t_prev_source = _rebar_selection(scan, nodes, t_prev, params)
@@ -408,11 +413,17 @@ def _detect_at(
             visible = None if hidden is None else length_in_view(checked, hidden, reach, noise)
             checked = reject_thin_nodes(checked, spacing, visible)
         checked = reject_curled_nodes(checked, scan.cloud, scan.tree)
-        if scan.camera_away is not None:  # the camera at the origin: its rays are known
-            checked = centered_in_view(
-                checked, scan.cloud, scan.tree, diameter, noise, away, params
-            )
-    return _Detection(diameter, filtered, checked, away)
+    return _Detection(diameter, filtered, checked, away, noise)
+
+
+def _centered_in_view(detection: _Detection, scan: _Scan, params: PerceptionParams) -> _Detection:
+    """The chosen size search with its accepted nodes' centers measured across the camera's
+    view (`view_centers`); after the choice, which counts nodes and never reads centers."""
+    checked = centered_in_view(
+        detection.checked, scan.cloud, scan.tree, detection.diameter, detection.noise,
+        detection.away, params,
+    )  # fmt: skip
+    return replace(detection, checked=checked)
 
 
 def _node_diameter(checked: list[CheckedNode]) -> float | None:

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from rebartie.perception.crossing import fit_crossing
-from rebartie.perception.nodes import CheckedNode, _thinned
+from rebartie.perception.nodes import CheckedNode, local_points
 from rebartie.perception.params import PerceptionParams
 
 MAX_MOVE = 0.5  # of a bar diameter: a center moving farther is a fit astray, kept as it was
@@ -53,10 +53,8 @@ def _centered(node, cloud, tree, diameter_m, noise_m, away, params, camera) -> C
     plane or strays."""
     if not node.accepted or node.fit is None or "corner" in node.flags:
         return node
-    local = cloud[tree.query_ball_point(node.center, params.fit_radius_factor * diameter_m)]
-    local = _thinned(local, params.max_fit_points)
     refit = fit_crossing(
-        local,
+        local_points(node.center, cloud, tree, diameter_m, params),
         node.center,
         diameter_m,
         away,
