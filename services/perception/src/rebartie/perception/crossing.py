@@ -278,18 +278,7 @@ def fit_crossing(
     near = [m & (np.abs(offsets @ u) < reach) for m, u in zip(members, (u1, u2), strict=True)]
     if min(m.sum() for m in near) < min_bar_points:
         return None
-    fits = [
-        fit_bar(offsets[m], u, normal, diameter_m / 2) for m, u in zip(near, (u1, u2), strict=True)
-    ]
-    center, gap = common_perpendicular(
-        guess + fits[0][0], fits[0][1], guess + fits[1][0], fits[1][1]
-    )
-    surfaces = [
-        front_surface(offsets[m] - f[0], f[1], normal, f[2], (center - guess - f[0]) @ f[1])
-        for m, f in zip(near, fits, strict=True)
-    ]
-    axes = [(guess + f[0], f[1], f[2], front) for f, front in zip(fits, surfaces, strict=True)]
-    center = contact_depth(center, axes, normal)
+    fits, center, gap = sectioned_center(offsets, near, (u1, u2), guess, normal, diameter_m)
     bars = tuple(
         _bar_fit(points[m], guess + f[0], f, center, other, min_bar_points)
         for m, f, other in zip(members, fits, fits[::-1], strict=True)
@@ -326,17 +315,42 @@ def view_center(
     view = guess - camera
     view = view / max(np.linalg.norm(view), 1e-12)
     view = view if view @ normal >= 0 else -view
+    return sectioned_center(offsets, members, directions, guess, normal, diameter_m, view)[1]
+
+
+def sectioned_center(
+    offsets: np.ndarray,
+    members: list[np.ndarray],
+    directions: tuple[np.ndarray, np.ndarray],
+    guess: np.ndarray,
+    normal: np.ndarray,
+    diameter_m: float,
+    view: np.ndarray | None = None,
+) -> tuple[list[tuple], np.ndarray, float]:
+    """The two bars' fits (`fit_bar`), the node center `(3,)` placed at their contact by
+    their measured front surfaces (`contact_depth`) and their axes' gap (m); each bar's
+    cross-section taken along `normal`, or along the ray `view` `(3,)` where given
+    (`view_center`). `offsets` `(M, 3)` from `guess`, `members` each bar's mask near the
+    node, `directions` their in-plane directions."""
+    across = normal if view is None else view
     fits = [
-        fit_bar(offsets[m], u, view, diameter_m / 2)
+        fit_bar(offsets[m], u, across, diameter_m / 2)
         for m, u in zip(members, directions, strict=True)
     ]
-    center, _ = common_perpendicular(guess + fits[0][0], fits[0][1], guess + fits[1][0], fits[1][1])
+    center, gap = common_perpendicular(
+        guess + fits[0][0], fits[0][1], guess + fits[1][0], fits[1][1]
+    )
     axes = []
     for member, (point, direction, radius, _, _) in zip(members, fits, strict=True):
         at = (center - guess - point) @ direction
-        surface = surface_along_normal(offsets[member] - point, direction, normal, view, radius, at)
+        section = offsets[member] - point
+        surface = (
+            front_surface(section, direction, normal, radius, at)
+            if view is None
+            else surface_along_normal(section, direction, normal, view, radius, at)
+        )
         axes.append((guess + point, direction, radius, surface))
-    return contact_depth(center, axes, normal)
+    return fits, contact_depth(center, axes, normal), gap
 
 
 def surface_along_normal(
