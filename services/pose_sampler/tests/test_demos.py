@@ -314,15 +314,16 @@ def test_a_colliding_pose_is_turned_about_its_approach_to_clear():
     post = rng.uniform([0.04, -0.005, -0.03], [0.06, 0.005, -0.01], (200, 3))
     scene = cKDTree(se3.transform_points(pose, post))
     assert gun.collides(gun.clearance_m(scene, pose[None]))[0]
-    turned = clearing_turn(pose, scene, gun, 4)
+    turned, clearance_m = clearing_turn(pose, scene, gun, 4)
     assert not gun.collides(gun.clearance_m(scene, turned[None]))[0]
+    assert clearance_m == gun.clearance_m(scene, turned[None])[0]
     np.testing.assert_allclose(turned[:3, 2], pose[:3, 2], atol=1e-12)  # the same approach
     np.testing.assert_allclose(turned[:3, 3], pose[:3, 3], atol=1e-12)
     assert abs(float(turned[:3, 0] @ pose[:3, 0])) < 1e-9  # a quarter turn, either way
     clear = cKDTree(
         se3.transform_points(pose, post + np.array([0.0, 0.0, 0.3]))
     )  # far behind the bars
-    assert clearing_turn(pose, clear, gun, 4) is pose  # kept where it clears
+    assert clearing_turn(pose, clear, gun, 4)[0] is pose  # kept where it clears
 
 
 def test_taught_choice_prefers_a_taught_pose_clear_of_the_reviews_bound():

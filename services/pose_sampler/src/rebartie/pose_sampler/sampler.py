@@ -413,9 +413,12 @@ class PoseSampler:
             index, model_pose, final, check, scene, refined is not None, anchored, turn
         )
 
-    def _scored(self, index, model_pose, final, check, scene, refined, anchored, turn):
-        """A candidate at its final pose, with the gun's clearance there."""
-        clearance = float(self.clearance.clearance_m(scene, final[None])[0])
+    def _scored(self, index, model_pose, final, check, scene, refined, anchored, turn,
+                clearance=None):  # fmt: skip
+        """A candidate at its final pose, with the gun's clearance there (m; measured
+        here unless given)."""
+        if clearance is None:
+            clearance = float(self.clearance.clearance_m(scene, final[None])[0])
         return _Candidate(
             index=index,
             model_pose=model_pose,
@@ -446,7 +449,7 @@ class PoseSampler:
             or np.linalg.norm(model_pose[:3, 3] - anchor) <= sampling.anchor_m
         )
         position = anchor if anchor is not None else model_pose[:3, 3]
-        final = clearing_turn(
+        final, clearance_m = clearing_turn(
             se3.make_transform(node_frame[:3, :3] @ applied, position),
             scene, self.clearance, sampling.symmetry_order,
         )  # fmt: skip
@@ -459,8 +462,9 @@ class PoseSampler:
             refined=bars is not None,
         )
         return self._scored(
-            index, model_pose, final, check, scene, bars is not None, anchored, offset
-        )
+            index, model_pose, final, check, scene, bars is not None, anchored, offset,
+            clearance_m,
+        )  # fmt: skip
 
 
 def turned_about_approach(pose: np.ndarray, order: int) -> np.ndarray:
@@ -473,15 +477,19 @@ def turned_about_approach(pose: np.ndarray, order: int) -> np.ndarray:
 
 def clearing_turn(
     pose: np.ndarray, scene: cKDTree, clearance: GunClearance | ToolClearance, order: int
-) -> np.ndarray:
+) -> tuple[np.ndarray, float]:
     """`pose (4, 4)`, or where its tool collides with the `scene` (k-d tree), its turn about
     the approach by a multiple of 2 pi / `order` whose tool clears most: the same tie (the
     node and the scores do not tell the turns apart) with the jaws round the other way,
-    as a demonstrator holds the gun where something stands beside the node."""
+    as a demonstrator holds the gun where something stands beside the node; and the
+    tool's clearance (m) there."""
+    first = float(clearance.clearance_m(scene, pose[None])[0])
+    if not clearance.collides(first):
+        return pose, first
     turns = turned_about_approach(pose, order)
-    if not clearance.collides(clearance.clearance_m(scene, turns[:1]))[0]:
-        return pose
-    return turns[int(np.argmax(clearance.clearance_m(scene, turns)))]
+    clearances = np.concatenate([[first], clearance.clearance_m(scene, turns[1:])])
+    best = int(np.argmax(clearances))
+    return turns[best], float(clearances[best])
 
 
 def leaned_to_clear(
@@ -502,8 +510,8 @@ def leaned_to_clear(
     for extra in LEAN_STEPS_RAD:
         leaned = pose.copy()
         leaned[:3, :3] = se3.so3_exp(axis * extra) @ pose[:3, :3]
-        leaned = clearing_turn(leaned, scene, clearance, order)
-        if not clearance.collides(clearance.clearance_m(scene, leaned[None]))[0]:
+        leaned, clearance_m = clearing_turn(leaned, scene, clearance, order)
+        if not clearance.collides(clearance_m):
             return leaned
     return pose
 
